@@ -1,0 +1,1 @@
+"""Baseline model families (naive, geometric, HNN) of the SymODEN benchmark."""
