@@ -234,7 +234,7 @@ class System:
     def observation_names(self, kind: str = "embed") -> tuple[str, ...]:
         c = self.coordinates
         if kind == "qp":
-            return (*c, *(f"p_{n}" for n in c))
+            return (*c, *(("p",) if len(c) == 1 else (f"p_{n}" for n in c)))
         return (*(c[i] for i in self.translational), *(f"cos {c[i]}" for i in self.angles),
                 *(f"sin {c[i]}" for i in self.angles), *(f"{n}dot" for n in c))
 

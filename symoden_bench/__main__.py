@@ -1,0 +1,5 @@
+import sys
+
+from symoden_bench.cli import main
+
+sys.exit(main())

@@ -1,0 +1,140 @@
+"""The six tasks of the SymODEN paper (four in the main text, two fully actuated in its appendix),
+by name and version.
+
+    >>> from symoden_bench import tasks
+    >>> task = tasks.get("pendulum-embed")          # or "pendulum-embed-v1"
+    >>> task.id, task.obs_dim, task.dt
+    ('pendulum-embed-v1', 3, 0.05)
+
+A task fixes the system, the observation map, the sample interval dt, the ranges initial states
+are drawn from (uniform), the constant controls, and the trajectory lengths. Its version is part
+of every dataset's name: a change that alters generated data bumps it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from symoden_bench import systems
+
+PI = math.pi
+_PAIRS = ((0.0, 0.0), (0.0, 1.0), (0.0, -1.0), (0.0, 2.0), (0.0, -2.0),
+          (1.0, 0.0), (-1.0, 0.0), (2.0, 0.0), (-2.0, 0.0))
+_SCALARS = ((-2.0,), (-1.0,), (0.0,), (1.0,), (2.0,))
+
+
+@dataclass(frozen=True)
+class Task:
+    """A learning task: system, observation, dt, initial-state ranges, controls, lengths.
+
+    ``q_range`` holds (low, high) per coordinate; ``rate_range`` (low, high) per coordinate of the
+    second half of the state: velocities v (rad/s, m/s), or momenta p where ``observation`` is
+    ``"qp"`` (task 1). ``controls`` lists the constant inputs, each of length nu.
+    """
+
+    name: str
+    paper_task: int
+    system: str
+    observation: str
+    dt: float
+    q_range: tuple[tuple[float, float], ...]
+    rate_range: tuple[tuple[float, float], ...]
+    controls: tuple[tuple[float, ...], ...]
+    points: int = 20
+    prediction_points: int = 40
+    n_test: int = 64
+    version: int = 1
+    description: str = ""
+
+    @property
+    def id(self) -> str:
+        """Versioned name, e.g. ``pendulum-embed-v1``: what every published number cites."""
+        return f"{self.name}-v{self.version}"
+
+    @property
+    def sys(self) -> systems.System:
+        return systems.load(self.system)
+
+    @property
+    def nq(self) -> int:
+        return len(self.q_range)
+
+    @property
+    def nu(self) -> int:
+        return len(self.controls[0])
+
+    @property
+    def obs_names(self) -> tuple[str, ...]:
+        return self.sys.observation_names(self.observation)
+
+    @property
+    def obs_dim(self) -> int:
+        return len(self.obs_names)
+
+    def observe(self, q, v):
+        """Observations x (..., obs_dim) of states q, v (..., nq); numpy or torch."""
+        return self.sys.observe(q, v, self.observation)
+
+    def unobserve(self, x):
+        """States (q, v) of observations x; angles from atan2(sin, cos)."""
+        return self.sys.unobserve(x, self.observation)
+
+    def energy(self, x):
+        """Analytic total energy (J) of observations x (..., obs_dim), shape (...)."""
+        return self.sys.energy(*self.unobserve(x))
+
+    def sample_initial(self, rng: np.random.Generator, n: int):
+        """n initial states (q0, v0), each (n, nq), uniform in the task's ranges. Row k depends only
+        on the stream's first k draws, so a smaller draw is a prefix of a larger one."""
+        lo, hi = np.array(self.q_range + self.rate_range, dtype=np.float64).T
+        z = lo + (hi - lo) * rng.random((n, 2 * self.nq))
+        q0, second = z[:, :self.nq], z[:, self.nq:]
+        v0 = self.sys.velocity(q0, second) if self.observation == "qp" else second
+        return q0, v0
+
+    def spec(self) -> dict:
+        """Everything that defines the task, as plain JSON-able data."""
+        return asdict(self)
+
+
+_BOX_ACROBOT = ((-PI, PI), (-PI, PI))
+_TASKS = (
+    Task("pendulum-qp", 1, "pendulum", "qp", 0.05, ((-PI, 2 * PI),), ((-PI, 2 * PI),), _SCALARS,
+         description="pendulum, (q, p) observed, learning on R^1"),
+    Task("pendulum-embed", 2, "pendulum", "embed", 0.05, ((-PI, PI),), ((-1.0, 1.0),), _SCALARS,
+         description="pendulum, (cos q, sin q, qdot) observed, learning on S^1"),
+    Task("cartpole", 3, "cartpole", "embed", 0.02, ((-0.5, 0.5), (-PI, PI)),
+         ((-0.05, 0.05), (-3.0, 3.0)), _SCALARS,
+         description="cartpole, force on the cart, learning on R^1 x S^1"),
+    Task("acrobot", 4, "acrobot", "embed", 0.05, _BOX_ACROBOT, _BOX_ACROBOT, _SCALARS,
+         description="acrobot, torque on the elbow, learning on T^2"),
+    Task("cartpole-fa", 5, "cartpole-fa", "embed", 0.02, ((-0.5, 0.5), (-PI, PI)),
+         ((-0.05, 0.05), (-3.0, 3.0)), _PAIRS,
+         description="fully-actuated cartpole (cart force, hinge torque), on R^1 x S^1"),
+    Task("acrobot-fa", 6, "acrobot-fa", "embed", 0.05, _BOX_ACROBOT, _BOX_ACROBOT, _PAIRS,
+         description="fully-actuated acrobot (elbow, shoulder torques), on T^2"),
+)
+_REGISTRY = {t.name: t for t in _TASKS}
+
+
+def names() -> tuple[str, ...]:
+    """The task names `get` accepts (each also with its version suffix, e.g. ``-v1``)."""
+    return tuple(_REGISTRY)
+
+
+def get(name: str) -> Task:
+    """The task called ``name``, or its versioned id (``pendulum-embed-v1``)."""
+    task = _REGISTRY.get(name)
+    if task is None:
+        base, _, version = name.rpartition("-v")
+        task = _REGISTRY.get(base)
+        if task is None or version != str(task.version):
+            known = ", ".join(f"{t.name} ({t.id})" for t in _TASKS)
+            raise KeyError(f"unknown task {name!r}; known tasks: {known}")
+    return task
+
+
+__all__ = ["Task", "get", "names"]
