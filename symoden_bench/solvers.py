@@ -64,9 +64,12 @@ def odeint(func: Func, y0: torch.Tensor, t: torch.Tensor, *, method: str = "rk4"
     Other methods and keyword arguments (``rtol``, ``atol``, ...) go to ``torchdiffeq.odeint``.
     """
     if method not in FIXED_STEP:
+        import importlib
+
         import torchdiffeq
 
-        known = sorted(set(FIXED_STEP) | set(torchdiffeq._impl.odeint.SOLVERS))
+        their = importlib.import_module("torchdiffeq._impl.odeint").SOLVERS
+        known = sorted(set(FIXED_STEP) | set(their))
         if method not in known:
             raise ValueError(f"unknown ODE method {method!r}; known methods: {', '.join(known)}")
         return torchdiffeq.odeint(func, y0, t, method=method, options=options, **kwargs)

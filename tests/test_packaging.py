@@ -1,0 +1,40 @@
+"""The distribution: a plain wheel carries the MJCF models and finds them without the checkout."""
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory):
+    out = tmp_path_factory.mktemp("wheel")
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                    "-q", "-w", str(out), str(ROOT)], check=True, capture_output=True)
+    (whl,) = out.glob("symoden_bench-*.whl")
+    return whl
+
+
+def test_wheel_carries_packages_models_and_script(wheel):
+    names = zipfile.ZipFile(wheel).namelist()
+    for xml in ("pendulum", "cartpole", "acrobot", "cartpole-fa", "acrobot-fa", "scene"):
+        assert f"symoden_bench/mjcf/{xml}.xml" in names
+    assert "baselines/__init__.py" in names and "symoden_bench/systems/base.py" in names
+    entry = next(n for n in names if n.endswith("entry_points.txt"))
+    assert "symoden-bench = symoden_bench.cli:main" in zipfile.ZipFile(wheel).read(entry).decode()
+
+
+def test_installed_wheel_loads_every_model_from_inside_the_package(wheel, tmp_path):
+    site = tmp_path / "site"
+    zipfile.ZipFile(wheel).extractall(site)
+    code = ("import symoden_bench.systems as S; print(S.mjcf_dir());"
+            "[S.load(n).simulate([[0.1] * S.load(n).nq], [[0.0] * S.load(n).nq], "
+            "[[1.0] * S.load(n).nu], 2) for n in S.names()]")
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                         text=True, env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"},
+                         check=True).stdout.strip()
+    assert Path(out) == site / "symoden_bench" / "mjcf"
