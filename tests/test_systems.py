@@ -239,12 +239,15 @@ def test_broken_or_missing_mjcf(tmp_path):
 
 
 def _python(code, env):
-    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                          check=True).stdout.strip()
+    run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    return run.stdout.strip()
 
 
 def test_import_chooses_offscreen_gl():
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
     code = "import symoden_bench, os, sys; print(os.environ['MUJOCO_GL'], 'mujoco' in sys.modules)"
     assert _python(code, env) == "egl True"
-    assert _python(code, {**env, "MUJOCO_GL": "osmesa"}) == "osmesa True"
+    # a value the user chose is kept ("osmesa" would do, but importing mujoco under it fails
+    # where libosmesa6 is not installed)
+    assert _python(code, {**env, "MUJOCO_GL": "disable"}) == "disable True"
