@@ -10,7 +10,7 @@
   <worldbody>
     <light name="key" pos="1 -5 4" dir="-0.3 1 -1" directional="true" castshadow="false"/>
     <geom name="floor" type="plane" pos="0 0 -2.3" size="6 4 0.1" material="floor"/>
-    <camera name="front" pos="0 -6.4 0" xyaxes="1 0 0 0 0 1" fovy="45"/>
+    <camera name="front" pos="0 -5.8 0" xyaxes="1 0 0 0 0 1" fovy="45"/>
     <geom name="pivot" type="cylinder" fromto="0 -0.06 0 0 0.06 0" size="0.05" material="pivot"/>
     <body name="link1">
       <joint name="shoulder" type="hinge" axis="0 1 0"/>

@@ -11,8 +11,8 @@
   <worldbody>
     <light name="key" pos="1 -4 3" dir="-0.3 1 -1" directional="true" castshadow="false"/>
     <geom name="floor" type="plane" pos="0 0 -1.2" size="8 4 0.1" material="floor"/>
-    <camera name="front" pos="0 -5.0 0.2" xyaxes="1 0 0 0 0 1" fovy="45"/>
-    <camera name="track" mode="trackcom" pos="0 -5.0 0.2" xyaxes="1 0 0 0 0 1" fovy="45"/>
+    <camera name="front" pos="0 -4.2 0.3" xyaxes="1 0 0 0 0 1" fovy="45"/>
+    <camera name="track" mode="trackcom" pos="0 -4.2 0.3" xyaxes="1 0 0 0 0 1" fovy="45"/>
     <geom name="rail" type="box" pos="0 0.06 0" size="6 0.01 0.015" material="rail"/>
     <body name="cart">
       <joint name="slider" type="slide" axis="1 0 0"/>
