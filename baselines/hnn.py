@@ -1,0 +1,38 @@
+"""Hamiltonian Neural Network (Greydanus, Dzamba, Yosinski, 2019): an MLP H(q, p) whose
+symplectic gradient (dH/dp, -dH/dq) is the vector field, fitted to finite-difference derivatives
+of unforced trajectories (the paper's appendix D ablation). It has no input for u."""
+
+from __future__ import annotations
+
+import torch
+
+from symoden_bench.field import Geometry, VectorField, _tracked
+from symoden_bench.nn import MLP
+
+
+class HNN(VectorField):
+    """``hidden``: hidden widths of the H network."""
+
+    family = "hnn"
+    exposes = frozenset({"H"})
+    kinds = frozenset({"qp"})
+    fits = "derivative"
+
+    def __init__(self, geometry: Geometry, hidden=(400, 400)):
+        super().__init__(geometry, hidden=tuple(hidden))
+        self.net = MLP(geometry.obs_dim, tuple(hidden), 1)
+
+    @classmethod
+    def preset(cls, task) -> dict:
+        return {"hidden": (400, 400)}
+
+    def hamiltonian(self, x):
+        return self.net(x).squeeze(-1)
+
+    def forward(self, x, u):
+        keep_graph = torch.is_grad_enabled()
+        with torch.enable_grad():
+            x = _tracked(x)
+            dH, = torch.autograd.grad(self.hamiltonian(x).sum(), x, create_graph=keep_graph)
+        d = self.geometry.dof
+        return torch.cat([dH[..., d:], -dH[..., :d]], dim=-1)

@@ -1,0 +1,124 @@
+"""Symplectic ODE-Net on R^n x T^m (sections 3.2-3.5 of the paper): the controlled Hamiltonian
+vector field dq/dt = dH/dp, dp/dt = -dH/dq + g(q) u, learned in observation coordinates.
+
+- `SymODEN`: H = p^T M^-1(y) p / 2 + V(y), networks for M^-1 = L L^T + eps I, V and g.
+- `Unstructured`: a network for H(y, p), with a learned M^-1 to map velocities to momenta, and g.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from symoden_bench.field import Geometry, PhaseSpaceField, input_grad
+from symoden_bench.nn import MLP, PositiveDefinite
+
+# Hidden widths of appendix A (REFERENCE.md), by paper task; 5 and 6 take those of 3 and 4.
+_L = {1: (300, 300), 2: (300, 300), 3: (400, 400, 400), 4: (400, 400, 400)}
+_G = {1: (200, 200), 2: (200, 200), 3: (300, 300), 4: (300, 300)}
+_V = {1: (50, 50), 2: (50, 50), 3: (300, 300), 4: (300, 300)}
+_H = {1: (400, 400), 2: (500, 500), 3: (500, 500), 4: (600, 600)}
+
+
+def paper_task(task) -> int:
+    """The appendix-A row whose widths a task uses (tasks 5, 6 use those of 3, 4)."""
+    return {5: 3, 6: 4}.get(task.paper_task, task.paper_task)
+
+
+class _Hamiltonian(PhaseSpaceField):
+    """dq/dt = dH/dp, dp/dt = -dH/dq + g(y) u, with dH/dq through the embedding's chain rule."""
+
+    exposes = frozenset({"M_inv", "g", "H"})
+
+    def input_matrix(self, y):
+        """g(y), shape (B, dof, nu)."""
+        G = self.geometry
+        return self.g_net(y).reshape(*y.shape[:-1], G.dof, G.nu)
+
+    def rates(self, y, p, u, M_inv):
+        dH_dy, dH_dp = self.hamiltonian_grads(y, p, M_inv)
+        force = (self.input_matrix(y) @ u.unsqueeze(-1)).squeeze(-1)
+        return dH_dp, -self.geometry.dq_from_dy(y, dH_dy) + force
+
+
+class SymODEN(_Hamiltonian):
+    """SymODEN: H(y, p) = p^T M^-1(y) p / 2 + V(y).
+
+    ``L``, ``V``, ``g``: hidden widths of the M^-1 (L L^T + eps I), potential and input-matrix
+    networks, each a function of the positions y. Any of ``M_inv_fn``, ``V_fn``, ``g_fn`` (modules
+    y -> (B, dof, dof), (B,), (B, dof, nu)) replaces its network, e.g. by the true physics.
+    """
+
+    family = "symoden"
+    exposes = frozenset({"M_inv", "V", "g", "H"})
+
+    def __init__(self, geometry: Geometry, L=(300, 300), V=(50, 50), g=(200, 200), eps=0.1,
+                 M_inv_fn=None, V_fn=None, g_fn=None):
+        super().__init__(geometry, L=tuple(L), V=tuple(V), g=tuple(g), eps=eps)
+        G = geometry
+        self.M_inv_net = M_inv_fn or PositiveDefinite(G.dy, tuple(L), G.dof, eps)
+        self.V_net = V_fn or _Scalar(MLP(G.dy, tuple(V), 1))
+        self.g_net = g_fn or MLP(G.dy, tuple(g), G.dof * G.nu)
+
+    @classmethod
+    def preset(cls, task) -> dict:
+        k = paper_task(task)
+        return {"L": _L[k], "V": _V[k], "g": _G[k]}
+
+    def potential(self, y):
+        return self.V_net(y)
+
+    def hamiltonian(self, x):
+        y, _ = self.geometry.split(x)
+        p = self.momentum(x)
+        M_inv = self.M_inv_net(y)
+        return 0.5 * (p * (M_inv @ p.unsqueeze(-1)).squeeze(-1)).sum(-1) + self.V_net(y)
+
+    def hamiltonian_grads(self, y, p, M_inv):
+        # dH/dy at fixed p, as one vector-Jacobian product of (M^-1, V) with (p p^T / 2, 1)
+        V = self.V_net(y)
+        dH_dy = input_grad((M_inv, V), y,
+                           (0.5 * p.unsqueeze(-1) * p.unsqueeze(-2), torch.ones_like(V)))
+        return dH_dy, (M_inv @ p.unsqueeze(-1)).squeeze(-1)
+
+
+class Unstructured(_Hamiltonian):
+    """Unstructured SymODEN: a network for H(y, p); a learned M^-1(y) maps velocities to momenta
+    (embedded data; none with (q, p) data), and g(y).
+
+    ``H``, ``L``, ``g``: hidden widths of the Hamiltonian, M^-1 and input-matrix networks.
+    """
+
+    family = "unstructured"
+
+    def __init__(self, geometry: Geometry, H=(500, 500), L=(300, 300), g=(200, 200), eps=0.1):
+        super().__init__(geometry, H=tuple(H), L=tuple(L), g=tuple(g), eps=eps)
+        G = geometry
+        self.H_net = _Scalar(MLP(G.dy + G.dof, tuple(H), 1))
+        self.M_inv_net = None if G.kind == "qp" else PositiveDefinite(G.dy, tuple(L), G.dof, eps)
+        self.g_net = MLP(G.dy, tuple(g), G.dof * G.nu)
+
+    @classmethod
+    def preset(cls, task) -> dict:
+        k = paper_task(task)
+        return {"H": _H[k], "L": _L[k], "g": _G[k]}
+
+    def hamiltonian(self, x):
+        y, _ = self.geometry.split(x)
+        return self.H_net(torch.cat([y, self.momentum(x)], dim=-1))
+
+    def hamiltonian_grads(self, y, p, M_inv):
+        z = torch.cat([y, p], dim=-1)         # partials of H at the node z, not through p(y)
+        H = self.H_net(z)
+        dz = input_grad((H,), z, (torch.ones_like(H),))
+        return dz[..., :self.geometry.dy], dz[..., self.geometry.dy:]
+
+
+class _Scalar(torch.nn.Module):
+    """A network with one output, returned as shape (B,)."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net = net
+
+    def forward(self, z):
+        return self.net(z).squeeze(-1)

@@ -1,0 +1,165 @@
+"""Physics of the model families: SymODEN with the true M^-1, V, g is the true vector field;
+untrained Hamiltonian models conserve their own H; M^-1 is positive definite; the geometric model
+stays on the torus; gradients reach every parameter; the paper's parameter counts."""
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from symoden_bench import models, tasks
+from symoden_bench.field import Geometry
+from symoden_bench.nn import PositiveDefinite
+from symoden_bench.solvers import odeint
+
+# REFERENCE.md, appendix A: parameters in millions, by paper task and family
+PAPER_PARAMS = {
+    1: {"naive": 0.36, "unstructured": 0.20, "symoden": 0.13},
+    2: {"naive": 0.65, "geometric": 0.46, "unstructured": 0.39, "symoden": 0.14},
+    3: {"naive": 1.01, "geometric": 0.82, "unstructured": 0.67, "symoden": 0.51},
+    4: {"naive": 1.46, "geometric": 0.97, "unstructured": 0.78, "symoden": 0.51},
+}
+
+
+@pytest.mark.parametrize("name", ["pendulum-qp", "pendulum-embed", "cartpole", "acrobot"])
+def test_parameter_counts_are_the_papers(name):
+    task = tasks.get(name)
+    for family, millions in PAPER_PARAMS[task.paper_task].items():
+        n = models.build(family, task).n_params
+        # the paper rounds to 0.01M: within 2%, or within its rounding for the small models
+        assert abs(n / 1e6 - millions) <= max(0.02 * millions, 0.005), (family, n)
+
+
+class _Fn(torch.nn.Module):
+    def __init__(self, fn):
+        super().__init__()
+        self.fn = fn
+
+    def forward(self, y):
+        return self.fn(y)
+
+
+def true_symoden(task):
+    """SymODEN whose networks are replaced by the system's analytic M^-1, V and g."""
+    s, G = task.sys, Geometry.of(task)
+    q_of = G.q_of
+    return models.SymODEN(G, M_inv_fn=_Fn(lambda y: s.inverse_mass_matrix(q_of(y))),
+                          V_fn=_Fn(lambda y: s.potential(q_of(y))),
+                          g_fn=_Fn(lambda y: s.input_matrix(q_of(y)).reshape(len(y), -1))).double()
+
+
+def true_rate(task, q, v, u):
+    """dx/dt of the observation from the analytic mechanics (q, v, u as float64 tensors)."""
+    s = task.sys
+    a = s.acceleration(q, v, u)
+    if task.observation == "qp":     # p = M(q) v, dp/dt = d/dt (M v) (M is constant for task 1)
+        return torch.cat([v, (s.mass_matrix(q) @ a.unsqueeze(-1)).squeeze(-1)], -1)
+    r = [i for i in s.translational]
+    phi = list(s.angles)
+    return torch.cat([v[:, r], -torch.sin(q[:, phi]) * v[:, phi],
+                      torch.cos(q[:, phi]) * v[:, phi], a], -1)
+
+
+@pytest.mark.parametrize("name", tasks.names())
+def test_symoden_with_true_functions_is_the_true_vector_field(name, rng):
+    task = tasks.get(name)
+    q0, v0 = task.sample_initial(rng, 64)
+    q, v = torch.tensor(q0), torch.tensor(v0)
+    u = torch.tensor(rng.uniform(-3, 3, (64, task.nu)))
+    x = task.observe(q, v)
+    f = true_symoden(task)(x, u)
+    np.testing.assert_allclose(f.detach().numpy(), true_rate(task, q, v, u).numpy(),
+                               rtol=0, atol=1e-6)
+    assert torch.linalg.norm(f).item() > 1                   # not trivially zero
+
+
+def _scramble(model, gain=1.0):
+    """Random weights of a larger scale than the initialiser's, so that an untrained model has
+    fast, curved dynamics (with the tiny rates of a fresh init RK4 is exact to round-off)."""
+    with torch.no_grad():
+        for p in model.parameters():
+            fan_in = p.shape[-1] if p.ndim > 1 else 1
+            p.normal_(0.0, gain / fan_in ** 0.5 if p.ndim > 1 else 0.1)
+    return model
+
+
+def _rollout_H(model, x0, h, T=2.0):
+    t = torch.linspace(0, T, 11, dtype=torch.float64)
+    u = torch.zeros(len(x0), model.geometry.nu, dtype=torch.float64)
+    with torch.no_grad():
+        xs = odeint(lambda t, x: model(x, u), x0, t, options={"step_size": h})
+    return torch.stack([model.hamiltonian(x) for x in xs]).detach()
+
+
+@pytest.mark.parametrize("family, name", [("symoden", "pendulum-qp"), ("symoden", "pendulum-embed"),
+                                          ("symoden", "cartpole"), ("symoden", "acrobot-fa"),
+                                          ("unstructured", "cartpole"), ("hnn", "pendulum-qp")])
+def test_untrained_hamiltonian_models_conserve_their_H(family, name, rng):
+    """Unforced, an untrained model's own H is conserved up to RK4's error: O(h^4)."""
+    torch.manual_seed(0)
+    task = tasks.get(name)
+    model = _scramble(models.build(family, task).double())
+    q0, v0 = task.sample_initial(rng, 16)
+    x0 = task.observe(torch.tensor(q0), torch.tensor(v0))
+    drifts = []
+    for h in (0.02, 0.01):
+        H = _rollout_H(model, x0, h)
+        drifts.append((H - H[0]).abs().max().item())
+    scale = H.abs().max().item() + 1
+    assert drifts[1] < 1e-5 * scale
+    assert 10 < drifts[0] / drifts[1] < 24                      # 2^4 = 16
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(1, 3), st.integers(1, 4), st.integers(0, 2 ** 31 - 1),
+       st.floats(0.01, 100.0))
+def test_inverse_mass_is_positive_definite(dof, dy, seed, scale):
+    torch.manual_seed(seed)
+    net = PositiveDefinite(dy, (16, 16), dof, eps=0.1).double()
+    y = scale * torch.randn(32, dy, dtype=torch.float64)
+    A = net(y)
+    assert torch.allclose(A, A.transpose(-1, -2))
+    assert torch.linalg.eigvalsh(A).min().item() >= 0.1 - 1e-9
+
+
+@pytest.mark.parametrize("name", ["pendulum-embed", "cartpole", "acrobot"])
+def test_geometric_stays_on_the_torus(name, rng):
+    torch.manual_seed(1)
+    task = tasks.get(name)
+    model = models.build("geometric", task).double()
+    G = model.geometry
+    q0, v0 = task.sample_initial(rng, 16)
+    x0 = task.observe(torch.tensor(q0), torch.tensor(v0))
+    u = torch.ones(16, task.nu, dtype=torch.float64)
+    t = torch.linspace(0, 1, 6, dtype=torch.float64)
+    off = []
+    for h in (0.02, 0.01):
+        with torch.no_grad():
+            xs = odeint(lambda t, x: model(x, u), x0, t, options={"step_size": h})
+        c, s = xs[..., G.n:G.n + G.m], xs[..., G.n + G.m:G.dy]
+        off.append((c ** 2 + s ** 2 - 1).abs().max().item())
+    assert max(off) < 1e-6                                      # integration error only
+    naive = models.build("naive", task).double()                 # which the naive model lacks
+    with torch.no_grad():
+        xs = odeint(lambda t, x: naive(x, u), x0, t, options={"step_size": 0.01})
+    c, s = xs[..., G.n:G.n + G.m], xs[..., G.n + G.m:G.dy]
+    assert (c ** 2 + s ** 2 - 1).abs().max().item() > 1e-3
+
+
+@pytest.mark.parametrize("family", models.names())
+def test_gradients_reach_every_parameter(family, rng):
+    task = tasks.get("pendulum-qp" if family == "hnn" else "cartpole-fa")
+    torch.manual_seed(2)
+    model = models.build(family, task)
+    q0, v0 = task.sample_initial(rng, 32)
+    x = task.observe(torch.tensor(q0), torch.tensor(v0)).float()
+    u = torch.tensor(rng.uniform(-2, 2, (32, task.nu))).float()
+    model(x, u).pow(2).sum().backward()
+    for pname, p in model.named_parameters():
+        # an energy network's output bias is H's or V's constant: unobservable, it cannot learn
+        if (pname.startswith(("V_net.", "H_net.")) or family == "hnn") and pname.endswith(
+                f"layers.{len(model.arch.get('V', model.arch.get('H', model.arch.get('hidden'))))}.bias"):
+            assert p.grad is None or p.grad.abs().sum() == 0
+            continue
+        assert p.grad is not None and p.grad.abs().sum() > 0, pname
