@@ -30,6 +30,71 @@ def _data(args) -> int:
     return 0
 
 
+def _print_metrics(m: dict) -> None:
+    print(f"  {'split':<22} {'mean':>12} {'std':>12}   (per-trajectory squared error)")
+    rows = [("train", m["train"]), ("test", m["test"]), ("prediction", m["prediction"]),
+            ("prediction, unseen ICs", m["prediction_unseen"])]
+    rows += [(f"controls: {k}", v) for k, v in m["controls_unseen"].items()]
+    for name, v in rows:
+        print(f"  {name:<22} {v['mean']:>12.4g} {v['std']:>12.4g}")
+    d = m["energy_drift_unforced"]
+    print(f"  energy drift of unforced predictions: mean {d['mean']:.3g} J, max {d['max']:.3g} J "
+          f"(ground truth {d['ground_truth_max']:.1e} J)")
+    if "learned" in m:
+        L = m["learned"]
+        print(f"  learned vs true (after beta = {L['beta']:.4g}): relative error M^-1 "
+              f"{L['M_inv_rel_error']:.3g}, V {L['V_rel_error']:.3g}, g {L['g_rel_error']:.3g}")
+
+
+def _evaluate_run(path, solver) -> int:
+    from symoden_bench import data, metrics
+    from symoden_bench.train import load_run, write_json
+
+    run = load_run(path)
+    c = run.config
+    ds = data.load(c.task, c.n_train, c.data_seed)
+    m = metrics.evaluate(run.model, ds, solver=solver or c.solver)
+    m["run"] = {"model": c.model, "task": c.task, "n_params": run.model.n_params,
+                "epochs": c.epochs, "updates": c.updates, "batch": c.batch,
+                "train_wall_s": run.history["wall_s"][-1]}
+    write_json(run.path / "metrics.json", m)
+    print(f"{c.model} on {ds.name}: {run.model.n_params} parameters, {c.epochs} epochs = "
+          f"{c.updates} updates (batch: {c.batch}), trained in {run.history['wall_s'][-1]:.0f} s")
+    _print_metrics(m)
+    print(f"  written to {run.path / 'metrics.json'}")
+    return 0
+
+
+def _train(args) -> int:
+    from symoden_bench.train import Diverged, TrainConfig, train
+
+    batch = args.batch if args.batch in ("group", "full") else int(args.batch)
+    config = TrainConfig(task=args.task, model=args.model, n_train=args.n_train, seed=args.seed,
+                         tau=args.tau, epochs=args.epochs, batch=batch, lr=args.lr,
+                         weight_decay=args.weight_decay, solver=args.solver,
+                         dtype="float64" if args.float64 else "float32", device=args.device)
+    try:
+        c = config.resolved()
+    except KeyError as e:
+        print(f"error: {e.args[0]}", file=sys.stderr)
+        return 2
+    out = args.out or f"runs/{c.task}-{c.model}-n{c.n_train}-s{c.seed}"
+    print(f"training {c.model} on {c.task}: {c.epochs} epochs = {c.updates} Adam updates "
+          f"(batch: {c.batch}), lr {c.lr:g}, weight decay {c.weight_decay:g}, tau {c.tau}, "
+          f"{c.solver}, {c.dtype}, {c.device}; run folder {out}")
+    try:
+        run = train(c, out, progress=not args.quiet)
+    except Diverged as e:
+        print(f"error: diverged: {e}", file=sys.stderr)
+        return 1
+    print(f"final loss {run.history['loss'][-1]:.4g} after {run.history['wall_s'][-1]:.1f} s")
+    return 0 if args.no_evaluate else _evaluate_run(run.path, None)
+
+
+def _evaluate(args) -> int:
+    return _evaluate_run(args.run, args.solver)
+
+
 def _count(least: int):
     def parse(text: str) -> int:
         try:
@@ -67,6 +132,42 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--refresh", action="store_true", help="regenerate even if cached")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_data)
+
+    from symoden_bench import models, tasks
+    t = sub.add_parser(
+        "train", help="train one model family on one task, then evaluate it",
+        description="Train a model family on a task's training windows (the paper's settings by "
+                    "default: 64 initial conditions, tau = 3, 1000 epochs of one Adam update per "
+                    "control group), store the run (config, history, checkpoint) and evaluate it.")
+    t.add_argument("--task", required=True, choices=tasks.names(), metavar="TASK",
+                   help=f"one of: {', '.join(tasks.names())}")
+    t.add_argument("--model", required=True, choices=models.names(), metavar="FAMILY",
+                   help=f"one of: {', '.join(models.names())}")
+    t.add_argument("--epochs", type=_count(1), default=1000, help="epochs (default: 1000)")
+    t.add_argument("--n-train", type=_count(1), default=64, metavar="N",
+                   help="training initial conditions (default: 64)")
+    t.add_argument("--tau", type=_count(1), default=3, help="time horizon (default: 3)")
+    t.add_argument("--seed", type=_count(0), default=0, help="training seed (default: 0)")
+    t.add_argument("--batch", default="group",
+                   help="'group' (one update per control group, the paper's; default), 'full', "
+                        "or a minibatch size")
+    t.add_argument("--lr", type=float, help="Adam learning rate (default: the paper's per task)")
+    t.add_argument("--weight-decay", type=float, help="weight decay (default: the paper's)")
+    t.add_argument("--solver", default="rk4", help="ODE method: rk4 (classic, default), dopri5, ...")
+    t.add_argument("--float64", action="store_true", help="train in float64 (default: float32)")
+    t.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    t.add_argument("--out", metavar="DIR", help="run folder (default: runs/TASK-MODEL-nN-sSEED)")
+    t.add_argument("--no-evaluate", action="store_true", help="skip the evaluation")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_train)
+
+    e = sub.add_parser("evaluate", help="score a trained run; writes RUN_DIR/metrics.json",
+                       description="Train / test / prediction errors per trajectory (mean, std), "
+                                   "energy along predictions, unseen initial conditions and "
+                                   "controls, learned M^-1, V, g against the truth.")
+    e.add_argument("run", metavar="RUN_DIR", help="a folder written by 'symoden-bench train'")
+    e.add_argument("--solver", help="ODE method for the rollouts (default: the run's)")
+    e.set_defaults(func=_evaluate)
     return p
 
 

@@ -1,0 +1,281 @@
+"""Training: a model family on a task's windows through the ODE solver (or, for HNN, on
+finite-difference derivatives), Adam, seeded; each run a folder with its exact config, a history
+of loss per epoch, a checkpoint and a status.
+
+    >>> from symoden_bench.train import TrainConfig, train
+    >>> run = train(TrainConfig(task="pendulum-embed", model="symoden", epochs=1000), "runs/a")
+
+Budget: the paper's public code made one Adam update per control group per epoch (``batch =
+"group"``, the default), so 1000 epochs are 5000 updates on tasks 1-4 (9000 on tasks 5, 6), each
+over one control group's windows. ``batch = "full"`` makes one update per epoch over every
+window, an integer makes shuffled minibatches of that size. `TrainConfig.updates` states the
+budget; every run records it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import platform
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from symoden_bench import data, models, tasks
+from symoden_bench.solvers import FIXED_STEP, odeint
+
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines a training run (saved as ``config.json`` with it).
+
+    lr, weight_decay: None takes the paper's per-task value (lr 1e-3 on tasks 1, 2 and 1e-4 on
+    3-6; weight decay 1e-4, 5e-5 on the acrobots). batch: ``"group"``, ``"full"`` or a size.
+    arch: overrides of the family's preset widths, e.g. ``{"V": [64, 64]}``.
+    """
+
+    task: str = "pendulum-embed"
+    model: str = "symoden"
+    n_train: int = 64
+    data_seed: int = 0
+    seed: int = 0
+    tau: int = 3
+    epochs: int = 1000
+    batch: str | int = "group"
+    lr: float | None = None
+    weight_decay: float | None = None
+    solver: str = "rk4"
+    dtype: str = "float32"
+    device: str = "cpu"
+    arch: dict = field(default_factory=dict)
+
+    def resolved(self) -> "TrainConfig":
+        """A copy with the per-task defaults filled in, checked: raises ValueError (or KeyError
+        for unknown names) before any work starts."""
+        task = tasks.get(self.task)
+        cls = models.get(self.model)
+        models.build(self.model, task, **self.arch)        # unsupported task or bad arch: fails now
+        c = dataclasses.replace(self, task=task.name)
+        if c.lr is None:
+            c.lr = 1e-3 if task.paper_task in (1, 2) else 1e-4
+        if c.weight_decay is None:
+            c.weight_decay = 5e-5 if task.system.startswith("acrobot") else 1e-4
+        problems = []
+        for name, least in (("n_train", 1), ("epochs", 1), ("tau", 1), ("data_seed", 0),
+                            ("seed", 0)):
+            v = getattr(c, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < least:
+                problems.append(f"{name} must be an integer >= {least}, got {v!r}")
+        if cls.fits == "trajectory" and isinstance(c.tau, int) and c.tau >= task.points:
+            problems.append(f"tau = {c.tau} needs trajectories longer than the task's "
+                            f"{task.points} points (tau <= {task.points - 1})")
+        if not (isinstance(c.lr, (int, float)) and 0 < c.lr < 1):
+            problems.append(f"lr must be in (0, 1), got {c.lr!r}")
+        if not (isinstance(c.weight_decay, (int, float)) and 0 <= c.weight_decay < 1):
+            problems.append(f"weight_decay must be in [0, 1), got {c.weight_decay!r}")
+        if c.batch not in ("group", "full") and not (isinstance(c.batch, int) and c.batch >= 1):
+            problems.append(f"batch must be 'group', 'full' or a positive size, got {c.batch!r}")
+        if c.dtype not in _DTYPES:
+            problems.append(f"dtype must be one of {', '.join(_DTYPES)}, got {c.dtype!r}")
+        if c.solver not in FIXED_STEP and c.solver not in ("dopri5", "bosh3", "adaptive_heun",
+                                                           "dopri8"):
+            problems.append(f"solver must be one of {', '.join([*FIXED_STEP, 'dopri5'])}, "
+                            f"got {c.solver!r}")
+        if c.device.startswith("cuda") and not torch.cuda.is_available():
+            problems.append(f"device {c.device!r} asked for, but CUDA is not available")
+        if problems:
+            raise ValueError("bad training config: " + "; ".join(problems))
+        return c
+
+    def updates_per_epoch(self) -> int:
+        task = tasks.get(self.task)
+        n_windows = self._n_windows(task)
+        if self.batch == "group":
+            return 1 if models.get(self.model).fits == "derivative" else len(task.controls)
+        if self.batch == "full":
+            return 1
+        return math.ceil(n_windows / int(self.batch))
+
+    def _n_windows(self, task) -> int:
+        if models.get(self.model).fits == "derivative":
+            return self.n_train * (task.points - 2)
+        return len(task.controls) * self.n_train * (task.points - self.tau)
+
+    @property
+    def updates(self) -> int:
+        """The optimisation budget: Adam updates in the whole run."""
+        return self.epochs * self.updates_per_epoch()
+
+
+class Diverged(RuntimeError):
+    """The loss became NaN or infinite; the run stopped at once."""
+
+
+@dataclass
+class Run:
+    """A finished (or diverged) run: its folder, model and per-epoch history."""
+
+    path: Path
+    config: TrainConfig
+    model: models.VectorField
+    history: dict
+    status: str
+
+
+def write_json(path: Path, obj) -> None:
+    """Write JSON atomically (a temporary file renamed into place)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=1)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _save_model(model, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        models.save(model, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def training_batches(config: TrainConfig, ds: data.Dataset):
+    """The fit's tensors: (x0 (N, obs), targets, u (N, nu), group (N,)). Trajectory families:
+    targets (N, tau, obs) the next tau states. Derivative families (HNN): the unforced training
+    trajectories' interior points with central-difference derivatives (N, obs)."""
+    task = ds.task
+    if models.get(config.model).fits == "derivative":
+        zero = [i for i, u in enumerate(task.controls) if not any(u)][0]
+        x = ds.train.x[ds.train.group(zero)]                                 # (n_ic, T, obs)
+        deriv = (x[:, 2:] - x[:, :-2]) / (2 * task.dt)
+        x0 = x[:, 1:-1].reshape(-1, x.shape[-1])
+        return x0, deriv.reshape(-1, x.shape[-1]), np.zeros((len(x0), task.nu)), \
+            np.zeros(len(x0), dtype=int)
+    w = ds.train.windows(config.tau)
+    return w.x[:, 0], w.x[:, 1:], w.u, w.group
+
+
+def loss_fn(model, x0, target, u, dt, solver, fits):
+    """Mean squared error of the predicted next tau states (or derivatives, for HNN)."""
+    if fits == "derivative":
+        return (model(x0, u) - target).pow(2).mean()
+    tau = target.shape[1]
+    t = torch.arange(tau + 1, dtype=x0.dtype, device=x0.device) * dt
+    pred = odeint(lambda t, x: model(x, u), x0, t, method=solver)       # (tau + 1, N, obs)
+    return (pred[1:].transpose(0, 1) - target).pow(2).mean()
+
+
+def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
+          save_every: int = 10) -> Run:
+    """Train one model and store the run in ``out_dir``: config.json, history.json, model.pt,
+    status.json (``finished`` or ``diverged`` with the epoch and last finite loss). Every
+    ``save_every`` epochs the history and a partial ``checkpoint.pt`` are written (atomically),
+    so a long run shows its progress; ``model.pt`` appears only when the run finished. Raises
+    `Diverged` after recording a diverged run."""
+    c = config.resolved()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    task = tasks.get(c.task)
+    ds = dataset or data.load(task, c.n_train, c.data_seed)
+    dtype, device = _DTYPES[c.dtype], torch.device(c.device)
+    torch.manual_seed(c.seed)
+    model = models.build(c.model, task, **c.arch).to(device=device, dtype=dtype)
+    fits = type(model).fits
+    x0, target, u, group = (torch.as_tensor(a, device=device) for a in training_batches(c, ds))
+    x0, target, u = (a.to(dtype) for a in (x0, target, u))
+    opt = torch.optim.Adam(model.parameters(), lr=c.lr, weight_decay=c.weight_decay)
+    gen = torch.Generator().manual_seed(c.seed)
+    meta = {"config": dataclasses.asdict(c), "updates": c.updates,
+            "updates_per_epoch": c.updates_per_epoch(), "n_params": model.n_params,
+            "dataset": ds.provenance(), "torch": torch.__version__,
+            "threads": torch.get_num_threads(), "device": str(device),
+            "platform": platform.platform()}
+    write_json(out / "config.json", meta)
+    write_json(out / "status.json", {"status": "running"})
+    history = {"epoch": [], "loss": [], "wall_s": []}
+    groups = torch.unique(group)
+    t_start = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=c.epochs, desc=f"{c.model} on {task.id}", unit="epoch")
+    status = "finished"
+    try:
+        for epoch in range(1, c.epochs + 1):
+            if c.batch == "group" and fits == "trajectory":
+                order = groups[torch.randperm(len(groups), generator=gen)]
+                batches = [torch.nonzero(group == g).squeeze(-1) for g in order]
+            elif c.batch in ("full", "group"):
+                batches = [torch.arange(len(x0))]
+            else:
+                perm = torch.randperm(len(x0), generator=gen)
+                batches = list(perm.split(int(c.batch)))
+            losses = []
+            for idx in batches:
+                idx = idx.to(device)
+                loss = loss_fn(model, x0[idx], target[idx], u[idx], task.dt, c.solver, fits)
+                value = loss.item()
+                if not math.isfinite(value):
+                    last = history["loss"][-1] if history["loss"] else None
+                    status = "diverged"
+                    write_json(out / "status.json", {"status": "diverged", "epoch": epoch,
+                                                     "last_finite_loss": last,
+                                                     "reason": f"loss became {value}"})
+                    raise Diverged(f"{c.model} on {task.id}: loss became {value} in epoch "
+                                   f"{epoch} (last finite epoch loss: {last})")
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                losses.append(value)
+            history["epoch"].append(epoch)
+            history["loss"].append(float(np.mean(losses)))
+            history["wall_s"].append(time.perf_counter() - t_start)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{history['loss'][-1]:.3g}")
+            if epoch % save_every == 0 and epoch < c.epochs:    # results as they go
+                write_json(out / "history.json", history)
+                _save_model(model, out / "checkpoint.pt")          # partial: not model.pt
+    finally:
+        if bar is not None:
+            bar.close()
+        write_json(out / "history.json", history)
+    _save_model(model, out / "model.pt")
+    (out / "checkpoint.pt").unlink(missing_ok=True)
+    write_json(out / "status.json", {"status": status, "epochs": c.epochs, "updates": c.updates,
+                                     "wall_s": history["wall_s"][-1],
+                                     "final_loss": history["loss"][-1]})
+    return Run(path=out, config=c, model=model, history=history, status=status)
+
+
+def load_run(path) -> Run:
+    """A run folder written by `train`."""
+    path = Path(path)
+    try:
+        meta = json.loads((path / "config.json").read_text())
+        status = json.loads((path / "status.json").read_text())["status"]
+    except FileNotFoundError as e:
+        raise ValueError(f"{path} is not a training run folder (missing {Path(e.filename).name})") \
+            from None
+    if status != "finished" or not (path / "model.pt").exists():
+        raise ValueError(f"run {path} has no finished model (status: {status})")
+    history = json.loads((path / "history.json").read_text())
+    return Run(path=path, config=TrainConfig(**meta["config"]), model=models.load(path / "model.pt"),
+               history=history, status=status)
