@@ -20,18 +20,25 @@ UNSEEN_CONSTANTS = (3.0, 4.0, 5.0)
 """|u| of the constant controls beyond the training range (|u| <= 2) that `evaluate` scores."""
 
 
+def _dtype_device(model):
+    """The model's floating dtype and device (float64 on the CPU for a parameter-free model, such
+    as the true physics plugged into SymODEN)."""
+    p = next((t for t in model.parameters() if t.is_floating_point()), None)
+    return (p.dtype, p.device) if p is not None else (torch.float64, torch.device("cpu"))
+
+
 def rollout(model, x0, u, steps: int, dt: float, solver: str = "rk4") -> np.ndarray:
     """Predicted observations (B, steps + 1, obs) from x0 (B, obs); u (B, nu) held, or
     (B, steps, nu) piecewise constant (zero-order hold at dt). float64 numpy out."""
-    p = next(model.parameters())
-    x = torch.as_tensor(np.asarray(x0), dtype=p.dtype, device=p.device)
-    u = torch.as_tensor(np.asarray(u), dtype=p.dtype, device=p.device)
+    dtype, device = _dtype_device(model)
+    x = torch.as_tensor(np.asarray(x0), dtype=dtype, device=device)
+    u = torch.as_tensor(np.asarray(u), dtype=dtype, device=device)
     with torch.no_grad():
         if u.ndim == 2:
-            t = torch.arange(steps + 1, dtype=p.dtype, device=p.device) * dt
+            t = torch.arange(steps + 1, dtype=dtype, device=device) * dt
             xs = odeint(lambda t, x: model(x, u), x, t, method=solver).transpose(0, 1)
         else:
-            out, t = [x], torch.tensor([0.0, dt], dtype=p.dtype, device=p.device)
+            out, t = [x], torch.tensor([0.0, dt], dtype=dtype, device=device)
             for k in range(steps):
                 uk = u[:, k]
                 x = odeint(lambda t, x: model(x, uk), x, t, method=solver)[-1]
@@ -80,8 +87,8 @@ def learned_functions(model, task, n: int = 1024) -> dict:
     else:
         q = lo + (hi - lo) * np.random.default_rng(0).random((n, task.nq))
     x = task.observe(q, np.zeros_like(q))
-    p = next(model.parameters())
-    y = torch.as_tensor(x[:, :G.dy], dtype=p.dtype, device=p.device)
+    dtype, device = _dtype_device(model)
+    y = torch.as_tensor(x[:, :G.dy], dtype=dtype, device=device)
     with torch.no_grad():
         M_e = model.M_inv_net(y).double().cpu().numpy()
         V_e = model.potential(y).double().cpu().numpy()

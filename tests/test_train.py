@@ -1,0 +1,137 @@
+"""Training and evaluation: learning measurably happens for every family, the metrics are zero
+for the true model, runs are stored whole, bad configs fail before work, divergence stops."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from symoden_bench import data, metrics, models, tasks
+from symoden_bench.cli import main
+from symoden_bench.train import Diverged, TrainConfig, load_run, train
+from tests.test_models import true_symoden
+
+# Learning on a small pendulum set (16 initial conditions, full-batch Adam at lr 3e-3, narrow
+# networks so that the test takes seconds): the trained model's test error must be at most
+# 1 / FACTOR of the untrained one's (same seed, same architecture). Measured on this machine:
+# symoden 292 -> 0.06 (150 epochs), geometric 293 -> 5.3, naive 289 -> 47, hnn 521 -> 116,
+# unstructured (on (q, p) data) 521 -> 129 (100 epochs).
+SMALL = {"symoden": {"L": (32, 32), "V": (32, 32), "g": (32, 32)},
+         "unstructured": {"H": (64, 64), "L": (32, 32), "g": (32, 32)},
+         "geometric": {"L": (32, 32), "hidden": (64, 64)}, "naive": {"hidden": (64, 64)},
+         "hnn": {"hidden": (64, 64)}}
+LEARNING = {"symoden": ("pendulum-embed", 100, 20.0), "unstructured": ("pendulum-qp", 100, 2.5),
+            "geometric": ("pendulum-embed", 100, 10.0), "naive": ("pendulum-embed", 150, 3.0),
+            "hnn": ("pendulum-qp", 150, 3.0)}
+
+
+@pytest.mark.parametrize("family", sorted(LEARNING))
+def test_learning_happens(family, tmp_path):
+    name, epochs, factor = LEARNING[family]
+    task = tasks.get(name)
+    ds = data.load(task, n_train=16)
+    config = TrainConfig(task=name, model=family, n_train=16, epochs=epochs, batch="full",
+                         lr=3e-3, arch=SMALL[family])
+    torch.manual_seed(config.seed)
+    untrained = models.build(family, task, **SMALL[family])
+    before = metrics.split_error(untrained, ds.test, task.dt)[0]["mean"]
+    run = train(config, tmp_path, progress=False, dataset=ds)
+    after = metrics.split_error(run.model, ds.test, task.dt)[0]["mean"]
+    assert after < before / factor, (before, after)
+    assert run.history["loss"][-1] < run.history["loss"][0]
+
+
+def test_metrics_of_the_true_model_are_zero():
+    """The analytic model through the whole evaluation: errors at RK4's level (one step per dt
+    against MuJoCo's four), beta = 1, learned functions equal to the truth."""
+    task = tasks.get("pendulum-embed")
+    ds = data.load(task, n_train=16)
+    m = metrics.evaluate(true_symoden(task), ds)
+    for key in ("train", "test"):                 # 20 points: measured ~1e-6
+        assert m[key]["mean"] < 1e-4, key
+    for key in ("prediction", "prediction_unseen"):   # 40 points: measured 1.6e-4
+        assert m[key]["mean"] < 1e-3, key
+    assert m["controls_unseen"]["constant_5"]["mean"] < 1e-3      # measured 2.8e-4
+    assert m["energy_drift_unforced"]["max"] < 1e-2        # measured 2.5e-3: one RK4 step per dt
+    L = m["learned"]
+    assert L["beta"] == pytest.approx(1.0, abs=1e-12)
+    assert max(L["M_inv_rel_error"], L["V_rel_error"], L["g_rel_error"]) < 1e-12
+    untrained = metrics.evaluate(models.build("symoden", task).double(), ds)
+    assert untrained["test"]["mean"] > 1.0
+
+
+def test_beta_recovers_a_rescaled_hamiltonian():
+    """H and H / beta give the same q dynamics; the fit finds the scale back."""
+    task = tasks.get("pendulum-embed")
+    model = true_symoden(task)
+    M, V, g = model.M_inv_net.fn, model.V_net.fn, model.g_net.fn
+    model.M_inv_net.fn = lambda y: 0.357 * M(y)
+    model.V_net.fn = lambda y: V(y) / 0.357 + 2.0
+    model.g_net.fn = lambda y: g(y) / 0.357
+    L = metrics.learned_functions(model, task)
+    assert L["beta"] == pytest.approx(0.357, rel=1e-12)
+    assert L["V_rel_error"] < 1e-12 and L["g_rel_error"] < 1e-12
+
+
+def test_run_folder_and_cli_evaluate(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--task", "pendulum-embed", "--model", "symoden", "--epochs", "2",
+                 "--n-train", "16", "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "2 epochs = 10 Adam updates (batch: group)" in printed and "prediction" in printed
+    meta = json.loads((out / "config.json").read_text())
+    assert meta["updates"] == 10 and meta["config"]["lr"] == 1e-3
+    assert meta["dataset"]["dataset"] == "pendulum-embed-v1"
+    assert json.loads((out / "status.json").read_text())["status"] == "finished"
+    assert len(json.loads((out / "history.json").read_text())["loss"]) == 2
+    torch.load(out / "model.pt", weights_only=True)
+    assert not (out / "checkpoint.pt").exists()
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("train", "test", "prediction"):
+        assert set(m[key]) >= {"mean", "std"} and np.isfinite(m[key]["mean"])
+    assert main(["evaluate", str(out)]) == 0
+    assert load_run(out).config.epochs == 2
+
+
+def test_budget_in_updates():
+    assert TrainConfig(task="pendulum-embed", epochs=1000).updates == 5000    # the paper's
+    assert TrainConfig(task="cartpole-fa", epochs=1000).updates == 9000
+    assert TrainConfig(task="pendulum-embed", epochs=10, batch="full").updates == 10
+    assert TrainConfig(task="pendulum-embed", epochs=10, batch=1000).updates == 60  # 5440 windows
+
+
+@pytest.mark.parametrize("kwargs, error, match", [
+    (dict(tau=20), ValueError, r"tau = 20 needs trajectories longer.*tau <= 19"),
+    (dict(model="geometric", task="pendulum-qp"), ValueError, "needs embed observations"),
+    (dict(model="lnn"), KeyError, "unknown model family"),
+    (dict(task="pendulum"), KeyError, "unknown task"),
+    (dict(lr=2.0), ValueError, r"lr must be in \(0, 1\)"),
+    (dict(epochs=0), ValueError, "epochs must be an integer >= 1"),
+    (dict(batch="half"), ValueError, "batch must be 'group', 'full' or a positive size"),
+    (dict(dtype="float16"), ValueError, "dtype must be one of float32, float64"),
+])
+def test_bad_config_fails_before_work(kwargs, error, match, tmp_path):
+    with pytest.raises(error, match=match):
+        train(TrainConfig(**kwargs), tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
+
+
+def test_divergence_stops_and_is_recorded(tmp_path, monkeypatch):
+    import symoden_bench.train as T
+    calls = {"n": 0}
+    real = T.loss_fn
+
+    def poisoned(*a, **k):
+        calls["n"] += 1
+        loss = real(*a, **k)
+        return loss * float("nan") if calls["n"] == 8 else loss      # epoch 2, third update
+    monkeypatch.setattr(T, "loss_fn", poisoned)
+    with pytest.raises(Diverged, match="loss became nan in epoch 2"):
+        train(TrainConfig(task="pendulum-embed", n_train=16, epochs=5), tmp_path, progress=False)
+    status = json.loads((tmp_path / "status.json").read_text())
+    assert status["status"] == "diverged" and status["epoch"] == 2
+    assert np.isfinite(status["last_finite_loss"])
+    assert not (tmp_path / "model.pt").exists()
+    with pytest.raises(ValueError, match="no finished model"):
+        load_run(tmp_path)
