@@ -68,9 +68,8 @@ def _evaluate_run(path, solver) -> int:
 def _train(args) -> int:
     from symoden_bench.train import Diverged, TrainConfig, train
 
-    batch = args.batch if args.batch in ("group", "full") else int(args.batch)
     config = TrainConfig(task=args.task, model=args.model, n_train=args.n_train, seed=args.seed,
-                         tau=args.tau, epochs=args.epochs, batch=batch, lr=args.lr,
+                         tau=args.tau, epochs=args.epochs, batch=args.batch, lr=args.lr,
                          weight_decay=args.weight_decay, solver=args.solver,
                          dtype="float64" if args.float64 else "float32", device=args.device)
     try:
@@ -93,6 +92,18 @@ def _train(args) -> int:
 
 def _evaluate(args) -> int:
     return _evaluate_run(args.run, args.solver)
+
+
+def _batch(text: str):
+    if text in ("group", "full"):
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected 'group', 'full' or a positive size, got {text!r}")
+    return value
 
 
 def _count(least: int):
@@ -148,7 +159,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="training initial conditions (default: 64)")
     t.add_argument("--tau", type=_count(1), default=3, help="time horizon (default: 3)")
     t.add_argument("--seed", type=_count(0), default=0, help="training seed (default: 0)")
-    t.add_argument("--batch", default="group",
+    t.add_argument("--batch", default="group", type=_batch,
                    help="'group' (one update per control group, the paper's; default), 'full', "
                         "or a minibatch size")
     t.add_argument("--lr", type=float, help="Adam learning rate (default: the paper's per task)")
