@@ -58,10 +58,12 @@ def _evaluate_run(path, solver) -> int:
                 "epochs": c.epochs, "updates": c.updates, "batch": c.batch,
                 "train_wall_s": run.history["wall_s"][-1]}
     write_json(run.path / "metrics.json", m)
+    from symoden_bench.plots import evaluation_figure
+    figure = evaluation_figure(m, run.path / "evaluation.png", f"{c.model} on {ds.name}")
     print(f"{c.model} on {ds.name}: {run.model.n_params} parameters, {c.epochs} epochs = "
           f"{c.updates} updates (batch: {c.batch}), trained in {run.history['wall_s'][-1]:.0f} s")
     _print_metrics(m)
-    print(f"  written to {run.path / 'metrics.json'}")
+    print(f"  written to {run.path / 'metrics.json'} and {figure}")
     return 0
 
 

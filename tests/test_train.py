@@ -90,6 +90,8 @@ def test_run_folder_and_cli_evaluate(tmp_path, capsys):
     m = json.loads((out / "metrics.json").read_text())
     for key in ("train", "test", "prediction"):
         assert set(m[key]) >= {"mean", "std"} and np.isfinite(m[key]["mean"])
+    png = (out / "evaluation.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
     assert main(["evaluate", str(out)]) == 0
     assert load_run(out).config.epochs == 2
 

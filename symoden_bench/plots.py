@@ -1,0 +1,51 @@
+"""Figures of one evaluated run (matplotlib, PNG): MSE(t) over the test set, total energy along
+a test trajectory against the truth, and, where the model exposes them on a one-coordinate
+task, the learned M^-1, V, g against the true functions (after the scale beta)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def evaluation_figure(m: dict, path, title: str = "") -> Path:
+    """Write the figure of metrics ``m`` (as `symoden_bench.metrics.evaluate` returns) to
+    ``path`` atomically; returns the path."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    grid = m.get("learned", {}).get("grid")
+    ncols = 2 + (3 if grid else 0)
+    fig, axes = plt.subplots(1, ncols, figsize=(3.6 * ncols, 3.2), constrained_layout=True)
+    t = m["energy_along_test"]["t"]
+    ax = axes[0]
+    ax.semilogy(t, [max(v, 1e-16) for v in m["mse_t"]], color="C0")
+    ax.set(xlabel="t (s)", ylabel="squared error", title="MSE(t), test set")
+    ax = axes[1]
+    ax.plot(t, m["energy_along_test"]["true"], "k--", label="ground truth")
+    ax.plot(t, m["energy_along_test"]["predicted"], color="C1", label="predicted")
+    ax.set(xlabel="t (s)", ylabel="total energy (J)", title="energy along a test trajectory (u = 0)")
+    ax.legend(frameon=False)
+    if grid:
+        beta = m["learned"]["beta"]
+        for ax, key, label in zip(axes[2:], ("M_inv", "V", "g"),
+                                  ("M^-1 / beta", "beta V + c", "beta g")):
+            ax.plot(grid["q"], grid[f"{key}_true"], "k--", label="true")
+            ax.plot(grid["q"], grid[key], color="C2", label=f"learned ({label})")
+            ax.set(xlabel="q (rad)", title=f"{key.replace('_inv', '^-1')}  (beta = {beta:.3g})")
+            ax.legend(frameon=False, fontsize=8)
+    if title:
+        fig.suptitle(title)
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
