@@ -1,0 +1,191 @@
+"""Energy-shaping control (section 2.2 and appendix B of the paper) from a model that exposes V
+and g, driving the true MJCF system in closed loop.
+
+    u = g^T (g g^T)^-1 (dV/dq - dV_d/dq - K_d w),  w = dq/dt (or p),
+
+potential shaping to V_d = a V + (q - q*)^T K_p (q - q*) / 2 (a = -1: V_d = -V, which puts the
+minimum of the shaped energy at the upright position) plus damping injection. Only fully
+actuated systems (g square and invertible) are handled: the law cannot shape an underactuated
+system's energy at will.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from symoden_bench.field import Geometry
+
+
+def wrap(a):
+    """Angle differences into (-pi, pi]."""
+    return np.pi - np.mod(np.pi - a, 2 * np.pi)
+
+
+@dataclass
+class EnergyShaping:
+    """The law above in q-space. ``V(q)``, ``g(q)`` (and ``M(q)`` when damping acts on p) take
+    float64 tensors (B, nq). ``a``: coefficient of V in V_d; ``K_p`` (nq, nq) and ``q_target``: the
+    quadratic part; ``angular``: per coordinate, whether q - q* is wrapped; ``damping_on``:
+    ``"v"`` or ``"p"``."""
+
+    V: callable
+    g: callable
+    K_d: float
+    a: float = -1.0
+    K_p: np.ndarray | None = None
+    q_target: np.ndarray | None = None
+    angular: tuple = ()
+    damping_on: str = "v"
+    M: callable | None = None
+
+    def __call__(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """u (B, nu) at states q, v (B, nq)."""
+        qt = torch.tensor(np.asarray(q, dtype=np.float64), requires_grad=True)
+        with torch.enable_grad():
+            dV, = torch.autograd.grad(self.V(qt).sum(), qt)
+        qt = qt.detach()
+        dV = dV.numpy()
+        force = (1 - self.a) * dV
+        if self.K_p is not None:
+            dq = np.asarray(q) - self.q_target
+            dq = np.where(np.asarray(self.angular, dtype=bool), wrap(dq), dq)
+            force = force - dq @ np.asarray(self.K_p).T
+        w = np.asarray(v)
+        if self.damping_on == "p":
+            w = (self.M(qt).detach().numpy() @ w[..., None])[..., 0]
+        force = force - self.K_d * w
+        g = self.g(qt).detach().numpy()
+        if g.shape[-1] != g.shape[-2]:
+            raise ValueError("energy shaping needs a fully actuated system (g square)")
+        return np.linalg.solve(g, force[..., None])[..., 0]      # g^T (g g^T)^-1 = g^-1 here
+
+
+def _require_fully_actuated(system):
+    if not system.fully_actuated:
+        raise ValueError(f"energy shaping needs a fully actuated system; {system.name} has "
+                         f"nu = {system.nu} actuator(s) for nq = {system.nq} coordinates "
+                         f"(use its fully-actuated variant)")
+
+
+def analytic_controller(system, **law) -> EnergyShaping:
+    """The reference: the law built from the true V, g (and M) of ``system``."""
+    _require_fully_actuated(system)
+    return EnergyShaping(V=system.potential, g=system.input_matrix, M=system.mass_matrix,
+                         angular=tuple(system.angular), **law)
+
+
+def learned_controller(model, task, **law) -> EnergyShaping:
+    """The law built from a trained model's V(y) and g(y) (and M = (M^-1)^-1), y the embedded
+    positions of q. The model must expose V and g (SymODEN does)."""
+    missing = {"V", "g"} - set(type(model).exposes)
+    if missing:
+        raise ValueError(f"model family {model.family!r} exposes no {' or '.join(sorted(missing))}: "
+                         f"energy shaping needs a learned V and g (use a SymODEN run)")
+    _require_fully_actuated(task.sys)
+    G = Geometry.of(task)
+    model = model.double()
+
+    def y_of(q):
+        return task.observe(q, torch.zeros_like(q))[..., :G.dy]
+    return EnergyShaping(V=lambda q: model.potential(y_of(q)),
+                         g=lambda q: model.input_matrix(y_of(q)),
+                         M=lambda q: torch.linalg.inv(model.M_inv_net(y_of(q))),
+                         angular=tuple(task.sys.angular), **law)
+
+
+@dataclass
+class ClosedLoop:
+    """A controlled run: times t (N + 1,), states q, v (N + 1, nq), controls u (N, nu)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    q_target: np.ndarray
+    summary: dict = field(default_factory=dict)
+
+
+def run_closed_loop(system, controller, q0, v0, steps: int, dt: float, q_target,
+                    u_limit: float | None = None, tol: float = 0.05, hold: float = 1.0) -> ClosedLoop:
+    """Simulate the MJCF system under ``controller`` read every dt (zero-order hold), optional
+    actuator limit |u| <= u_limit. Success: within ``tol`` (rad or m, and per s) of the target,
+    angles wrapped, for the last ``hold`` seconds and at the end."""
+    q = np.empty((steps + 1, system.nq))
+    v = np.empty((steps + 1, system.nq))
+    u = np.empty((steps, system.nu))
+    q[0], v[0] = q0, v0
+    for k in range(steps):
+        uk = controller(q[k:k + 1], v[k:k + 1])[0]
+        if not np.all(np.isfinite(uk)):
+            raise FloatingPointError(f"the controller gave a non-finite u = {uk} at step {k}")
+        if u_limit is not None:
+            uk = np.clip(uk, -u_limit, u_limit)
+        u[k] = uk
+        qs, vs = system.simulate(q[k:k + 1], v[k:k + 1], uk[None], 1, dt)
+        q[k + 1], v[k + 1] = qs[0, 1], vs[0, 1]
+    t = dt * np.arange(steps + 1)
+    err = q - np.asarray(q_target)
+    err = np.where(np.asarray(system.angular, dtype=bool), wrap(err), err)
+    ok = (np.abs(err).max(1) < tol) & (np.abs(v).max(1) < tol)
+    outside = np.nonzero(~ok)[0]
+    reached = 0 if len(outside) == 0 else outside[-1] + 1
+    held = int(round(hold / dt))
+    summary = {"success": bool(reached <= steps - held),
+               "time_to_target_s": float(t[reached]) if reached <= steps else None,
+               "final_error": float(np.abs(err[-1]).max()), "final_speed": float(np.abs(v[-1]).max()),
+               "peak_abs_u": float(np.abs(u).max()), "effort": float((u ** 2).sum() * dt),
+               "tolerance": tol, "hold_s": hold}
+    return ClosedLoop(t=t, q=q, v=v, u=u, q_target=np.asarray(q_target, dtype=float),
+                      summary=summary)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A control scenario of the paper (REFERENCE.md): the task whose model drives it, the law,
+    the start, the target, and the tolerance (rad or m; per s) that counts as reached."""
+
+    name: str
+    task: str
+    law: dict
+    q0: tuple
+    v0: tuple
+    q_target: tuple
+    steps: int
+    tol: float = 0.05
+
+
+# Pendulum: the paper's K_d = 3 on dq/dt, written as K_d = 3 / M = 9 on p. For the true model the
+# two are the same u; for a model learned from velocities (M^-1, V, g known only up to the scale
+# beta) damping on the learned p is the one that keeps the same gain in true units, whatever beta
+# (K_d on dq/dt would act as K_d * beta). Acrobot: the public code's K_d = 1 on dq/dt leaves it
+# swinging +-0.3 rad about upright after the 20 s (measured; the paper notes q2 "a little away
+# from zero"); K_d = 2 on p (beta-invariant too) settles it to 1e-6 rad by then, within 0.05 rad
+# from 8.3 s.
+SCENARIOS = {
+    "pendulum-swingup": Scenario("pendulum-swingup", "pendulum-embed",
+                                 {"K_d": 9.0, "a": -1.0, "damping_on": "p"}, (0.0016,), (0.0,),
+                                 (np.pi,), 200),
+    "cartpole-fa-upright": Scenario(
+        "cartpole-fa-upright", "cartpole-fa",
+        {"K_d": 2.0, "a": -1.0, "K_p": np.diag([1.0, 0.0]), "q_target": np.zeros(2),
+         "damping_on": "p"}, (1.0, 2.0), (0.0, 0.0), (0.0, 0.0), 400),
+    "acrobot-fa-upright": Scenario("acrobot-fa-upright", "acrobot-fa",
+                                   {"K_d": 2.0, "a": -1.0, "damping_on": "p"}, (0.05, 0.0),
+                                   (0.0, 0.0), (np.pi, 0.0), 400),
+}
+
+
+def run_scenario(name: str, model=None, u_limit: float | None = None) -> ClosedLoop:
+    """Scenario ``name`` under the analytic controller, or one built from ``model``."""
+    if name not in SCENARIOS:
+        raise KeyError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
+    from symoden_bench import tasks
+    s = SCENARIOS[name]
+    task = tasks.get(s.task)
+    c = (analytic_controller(task.sys, **s.law) if model is None
+         else learned_controller(model, task, **s.law))
+    return run_closed_loop(task.sys, c, s.q0, s.v0, s.steps, task.dt, s.q_target,
+                           u_limit=u_limit, tol=s.tol)

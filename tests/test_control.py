@@ -1,0 +1,71 @@
+"""Energy-shaping control in the MuJoCo loop: the analytic controllers reach the paper's targets,
+a controller synthesised from a trained SymODEN swings the pendulum up, and the law is blind to
+the unobservable scale beta of a model learned from velocities."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from symoden_bench import control, models, tasks
+from tests.test_models import true_symoden
+
+CHECKPOINT = Path(__file__).parent / "data" / "symoden-pendulum-embed.pt"
+
+
+@pytest.mark.parametrize("name", sorted(control.SCENARIOS))
+def test_analytic_controller_reaches_the_target(name):
+    s = control.SCENARIOS[name]
+    run = control.run_scenario(name)
+    err = control.wrap(run.q[-1] - np.array(s.q_target))
+    err = np.where(tasks.get(s.task).sys.angular, err, run.q[-1] - np.array(s.q_target))
+    assert np.abs(err).max() < s.tol and np.abs(run.v[-1]).max() < s.tol
+    assert run.summary["success"] and run.summary["time_to_target_s"] < s.steps * 0.05
+    assert run.q.shape == (s.steps + 1, len(s.q0)) and run.u.shape[0] == s.steps
+
+
+def test_learned_symoden_swings_the_pendulum_up():
+    model = models.load(CHECKPOINT)
+    run = control.run_scenario("pendulum-swingup", model=model)
+    assert run.summary["success"], run.summary
+    assert abs(control.wrap(run.q[-1, 0] - np.pi)) < 0.05
+    assert run.summary["peak_abs_u"] > 2.0          # beyond every control the training saw
+
+
+def test_the_law_is_blind_to_the_scale_beta(rng):
+    """A model whose M^-1, V, g are the truth rescaled by beta (what velocity data allow) gives
+    the analytic controller's u exactly, with damping on p."""
+    task = tasks.get("pendulum-embed")
+    model = true_symoden(task)
+    M, V, g = model.M_inv_net.fn, model.V_net.fn, model.g_net.fn
+    beta = 0.357
+    model.M_inv_net.fn = lambda y: beta * M(y)
+    model.V_net.fn = lambda y: V(y) / beta + 1.0
+    model.g_net.fn = lambda y: g(y) / beta
+    law = control.SCENARIOS["pendulum-swingup"].law
+    learned = control.learned_controller(model, task, **law)
+    analytic = control.analytic_controller(task.sys, **law)
+    q = rng.uniform(-np.pi, np.pi, (16, 1))
+    v = rng.uniform(-3, 3, (16, 1))
+    np.testing.assert_allclose(learned(q, v), analytic(q, v), rtol=1e-10, atol=1e-10)
+    # the analytic law is the paper's: u = 2 dV/dq - 3 qdot for the pendulum (g = 1)
+    np.testing.assert_allclose(analytic(q, v), 2 * 5 * np.sin(q) - 3 * v, atol=1e-12)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="fully actuated system; cartpole has nu = 1"):
+        control.analytic_controller(tasks.get("cartpole").sys, K_d=1.0)
+    with pytest.raises(ValueError, match="'naive' exposes no V or g"):
+        control.learned_controller(models.build("naive", tasks.get("pendulum-embed")),
+                                   tasks.get("pendulum-embed"), K_d=1.0)
+    with pytest.raises(KeyError, match="unknown scenario"):
+        control.run_scenario("double-pendulum")
+    s = tasks.get("pendulum-embed").sys
+    with pytest.raises(FloatingPointError, match="non-finite u"):
+        control.run_closed_loop(s, lambda q, v: np.full((1, 1), np.nan), (0.1,), (0.0,), 5, 0.05,
+                                (np.pi,))
+
+
+def test_actuator_limit_is_respected():
+    run = control.run_scenario("pendulum-swingup", u_limit=2.0)
+    assert np.abs(run.u).max() <= 2.0 + 1e-12
