@@ -1,13 +1,13 @@
 """symoden-bench: a benchmark for learning controlled Hamiltonian dynamics (SymODEN, ICLR 2020).
 
-Importing the package chooses MuJoCo's off-screen GL backend (``MUJOCO_GL=egl`` unless the
-user set one): MuJoCo reads the variable once, when it is first imported, so it must be set
-before anything imports ``mujoco``.
+Importing the package chooses MuJoCo's off-screen GL backend (``MUJOCO_GL``: the user's if set,
+else EGL, else OSMesa where only that loads; see `symoden_bench._gl`): MuJoCo reads the variable
+once, when it is first imported, so it must be set before anything imports ``mujoco``.
 """
 
-import os as _os
+from symoden_bench import _gl
 
-_os.environ.setdefault("MUJOCO_GL", "egl")
+_gl.choose()
 
 __version__ = "0.1.0"
 

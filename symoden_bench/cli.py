@@ -6,6 +6,8 @@ import argparse
 import sys
 import time
 
+import numpy as np
+
 
 def _data(args) -> int:
     from symoden_bench import data, tasks
@@ -96,6 +98,100 @@ def _evaluate(args) -> int:
     return _evaluate_run(args.run, args.solver)
 
 
+_SCENARIO_OF_TASK = {"pendulum-embed": "pendulum-swingup", "cartpole-fa": "cartpole-fa-upright",
+                     "acrobot-fa": "acrobot-fa-upright"}
+
+
+def _ghost(model, task, q, v, u):
+    """The model's open-loop prediction from (q[0], v[0]) under controls u, as configurations."""
+    from symoden_bench import metrics
+    x0 = task.observe(q[:1], v[:1])
+    u = np.asarray(u)[None]          # (1, nu) held, or (1, steps, nu)
+    pred = metrics.rollout(model, x0, u, len(q) - 1, task.dt)
+    return task.unobserve(pred[0])[0]
+
+
+def _check_writable(*paths) -> None:
+    """Fail before any work when an output file cannot be written."""
+    from pathlib import Path
+    import os
+    for p in paths:
+        if p is not None and not os.access(Path(p).resolve().parent, os.W_OK):
+            raise OSError(f"cannot write {p}: {Path(p).resolve().parent} is not a writable folder")
+
+
+def _control(args) -> int:
+    from symoden_bench import control, plots, render, tasks
+    from symoden_bench.train import load_run, write_json
+
+    _check_writable(args.video, args.plot)
+    name = args.scenario or _SCENARIO_OF_TASK.get(args.task)
+    if name is None:
+        print(f"error: no control scenario for task {args.task!r}; scenarios: "
+              f"{', '.join(control.SCENARIOS)} (tasks {', '.join(_SCENARIO_OF_TASK)})",
+              file=sys.stderr)
+        return 2
+    s = control.SCENARIOS[name]
+    task = tasks.get(s.task)
+    run = load_run(args.run) if args.run else None
+    if run is not None and run.config.task != s.task:
+        raise ValueError(f"scenario {name} needs a model of task {s.task}, the run is of "
+                         f"{run.config.task}")
+    if args.ghost and run is None:
+        raise ValueError("--ghost draws a learned model's prediction: give --run")
+    result = control.run_scenario(name, model=run.model if run else None, u_limit=args.u_limit)
+    source = f"the {run.config.model} model of {run.path}" if run else "the analytic model"
+    summ = result.summary
+    print(f"{name}: controller from {source}; {s.steps} steps of {task.dt} s, K_d = "
+          f"{s.law['K_d']} on {'p' if s.law.get('damping_on') == 'p' else 'dq/dt'}")
+    print(f"  success: {summ['success']} (within {summ['tolerance']} of the target for "
+          f"{summ['hold_s']} s); time to target: {summ['time_to_target_s']} s")
+    print(f"  final error {summ['final_error']:.3g}, final speed {summ['final_speed']:.3g}, "
+          f"peak |u| {summ['peak_abs_u']:.3g}, effort {summ['effort']:.4g}")
+    if run is not None:
+        write_json(run.path / f"control-{name}.json", summ)
+    if args.plot:
+        plots.control_figure(result, task.sys.coordinates, task.sys.controls, args.plot,
+                             f"{name} ({source})")
+        print(f"  plot: {args.plot}")
+    if args.video:
+        ghost = _ghost(run.model, task, result.q, result.v, result.u) if args.ghost else None
+        video = render.frames(task.sys, result.q, ghost_q=ghost,
+                              labels=render.time_labels(result.t, result.u))
+        render.write_video(args.video, video, fps=1 / task.dt)
+        print(f"  video: {args.video} ({len(video)} frames)")
+    return 0 if summ["success"] else 1
+
+
+def _render(args) -> int:
+    from symoden_bench import data, render, tasks
+    from symoden_bench.train import load_run
+
+    _check_writable(args.out)
+    task = tasks.get(args.task)
+    ds = data.load(task)
+    k = args.index
+    if not 0 <= k < len(ds.test.x):
+        raise ValueError(f"--index must be in 0..{len(ds.test.x) - 1}, got {k}")
+    steps = args.steps or task.prediction_points - 1
+    q, v = task.sys.simulate(ds.test.q[k:k + 1, 0], ds.test.v[k:k + 1, 0], ds.test.u[k:k + 1],
+                             steps, task.dt)
+    ghost = None
+    if args.run:
+        run = load_run(args.run)
+        if run.config.task != task.name:
+            raise ValueError(f"the run is of task {run.config.task}, not {task.name}")
+        ghost = _ghost(run.model, task, q[0], v[0], ds.test.u[k])
+    t = task.dt * np.arange(steps + 1)
+    video = render.frames(task.sys, q[0], ghost_q=ghost,
+                          labels=render.time_labels(t, np.repeat(ds.test.u[k:k + 1], steps, 0)))
+    render.write_video(args.out, video, fps=1 / task.dt)
+    print(f"{task.id} test trajectory {k} (u = {ds.test.u[k].tolist()}), {steps} steps"
+          + (", learned prediction as the translucent ghost" if ghost is not None else "")
+          + f": {args.out} ({len(video)} frames)")
+    return 0
+
+
 def _batch(text: str):
     if text in ("group", "full"):
         return text
@@ -181,6 +277,37 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("run", metavar="RUN_DIR", help="a folder written by 'symoden-bench train'")
     e.add_argument("--solver", help="ODE method for the rollouts (default: the run's)")
     e.set_defaults(func=_evaluate)
+
+    from symoden_bench import control
+    c = sub.add_parser(
+        "control", help="energy-shaping control of a paper scenario in MuJoCo (+ plot, video)",
+        description="Synthesise the energy-shaping controller of a scenario from the analytic "
+                    "model, or from a trained SymODEN (--run), and run it in closed loop on the "
+                    "MJCF system. Exit status 0 when the target is reached and held.")
+    which = c.add_mutually_exclusive_group(required=True)
+    which.add_argument("--scenario", choices=list(control.SCENARIOS), metavar="NAME",
+                       help=f"one of: {', '.join(control.SCENARIOS)}")
+    which.add_argument("--task", choices=list(_SCENARIO_OF_TASK), metavar="TASK",
+                       help="the scenario of a task: " + ", ".join(
+                           f"{k} -> {v}" for k, v in _SCENARIO_OF_TASK.items()))
+    c.add_argument("--run", metavar="RUN_DIR", help="a trained SymODEN run of the scenario's task")
+    c.add_argument("--u-limit", type=float, help="actuator limit |u| <= U (default: none)")
+    c.add_argument("--video", metavar="FILE", help="write a video (.mp4 or .gif)")
+    c.add_argument("--ghost", action="store_true",
+                   help="in the video, the learned model's open-loop prediction as a ghost")
+    c.add_argument("--plot", metavar="FILE", help="write the states and controls (.png)")
+    c.set_defaults(func=_control)
+
+    r = sub.add_parser("render", help="video of a ground-truth test trajectory (+ a model's ghost)",
+                       description="Render a test trajectory of a task from MuJoCo off-screen, "
+                                   "optionally with a trained model's open-loop prediction as a "
+                                   "translucent ghost.")
+    r.add_argument("--task", required=True, choices=tasks.names(), metavar="TASK")
+    r.add_argument("--run", metavar="RUN_DIR", help="draw this run's prediction as a ghost")
+    r.add_argument("--index", type=int, default=0, help="test trajectory (default: 0)")
+    r.add_argument("--steps", type=_count(1), help="steps of dt (default: the prediction length)")
+    r.add_argument("--out", required=True, metavar="FILE", help="video file (.mp4 or .gif)")
+    r.set_defaults(func=_render)
     return p
 
 
@@ -192,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return args.func(args)
-    except (ValueError, RuntimeError) as e:
+    except (ValueError, RuntimeError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
 

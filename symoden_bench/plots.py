@@ -1,6 +1,7 @@
-"""Figures of one evaluated run (matplotlib, PNG): MSE(t) over the test set, total energy along
-a test trajectory against the truth, and, where the model exposes them on a one-coordinate
-task, the learned M^-1, V, g against the true functions (after the scale beta)."""
+"""Figures (matplotlib, PNG, written atomically): an evaluated run (MSE(t) over the test set,
+total energy along a test trajectory against the truth, and, where the model exposes them on a
+one-coordinate task, the learned M^-1, V, g against the true functions after the scale beta);
+a closed-loop control run (states and controls against time, targets as reference lines)."""
 
 from __future__ import annotations
 
@@ -38,8 +39,41 @@ def evaluation_figure(m: dict, path, title: str = "") -> Path:
             ax.legend(frameon=False, fontsize=8)
     if title:
         fig.suptitle(title)
+    return _save(fig, path)
+
+
+def control_figure(run, names, u_names, path, title: str = "") -> Path:
+    """Time series of each state and control of a closed-loop run (the paper's figures 4, 8, 10),
+    the target as black reference lines. ``run``: a `symoden_bench.control.ClosedLoop`."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    nq, nu = run.q.shape[1], run.u.shape[1]
+    fig, axes = plt.subplots(1, 2 * nq + nu, figsize=(3.0 * (2 * nq + nu), 2.8),
+                             constrained_layout=True)
+    for i in range(nq):
+        axes[i].plot(run.t, run.q[:, i], color="C0")
+        axes[i].axhline(run.q_target[i], color="k", lw=0.8)
+        axes[i].set(xlabel="t (s)", title=names[i])
+        axes[nq + i].plot(run.t, run.v[:, i], color="C1")
+        axes[nq + i].axhline(0.0, color="k", lw=0.8)
+        axes[nq + i].set(xlabel="t (s)", title=f"{names[i]}dot")
+    for j in range(nu):
+        ax = axes[2 * nq + j]
+        ax.step(run.t[:-1], run.u[:, j], where="post", color="C3")
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set(xlabel="t (s)", title=u_names[j])
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def _save(fig, path) -> Path:
+    import matplotlib.pyplot as plt
+
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".png")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".png")
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=110)

@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 
+import symoden_bench  # noqa: F401  (first: chooses MUJOCO_GL before any test imports mujoco)
+
 
 @pytest.fixture(autouse=True)
 def _private_cache(tmp_path_factory, monkeypatch):

@@ -91,6 +91,9 @@ class System:
         self.xml_path = path
         self.model = model
         self._check_model()
+        # an unstable step must surface as non-finite states (simulate raises), not as MuJoCo's
+        # silent reset of the state to the model's default
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
         self.nq: int = model.nq
         self.nu: int = model.nu
         self.timestep: float = float(model.opt.timestep)

@@ -1,0 +1,118 @@
+"""Off-screen video of the systems: frames from ``mujoco.Renderer`` (GL backend chosen at
+``import symoden_bench``, see `symoden_bench._gl`), a text overlay (time, control), an optional
+translucent ghost of a second configuration (a learned model's open-loop prediction) beside the
+true system, written as mp4 (imageio-ffmpeg) or gif. A video file appears only when complete.
+
+    >>> from symoden_bench import render, systems
+    >>> frames = render.frames(systems.load("pendulum"), q, ghost_q=q_pred, labels=labels)
+    >>> render.write_video("swingup.mp4", frames, fps=20)
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from symoden_bench._gl import RenderError, hint
+
+GHOST_ALPHA = 0.3
+
+
+def _renderer(model, width: int, height: int):
+    try:
+        return mujoco.Renderer(model, height, width)
+    except Exception as e:             # no GL context: the error type depends on the backend
+        raise RenderError(f"{hint()} ({type(e).__name__}: {e})") from e
+
+
+def _label(frame: np.ndarray, text: str) -> np.ndarray:
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(frame)
+    draw = ImageDraw.Draw(img)
+    draw.rectangle((0, 0, 8 + 7 * len(text), 18), fill=(0, 0, 0))
+    draw.text((4, 3), text, fill=(255, 255, 255))
+    return np.asarray(img)
+
+
+def frames(system, q, *, ghost_q=None, labels=None, width: int = 480, height: int = 360,
+           camera: str = "front") -> np.ndarray:
+    """RGB frames (T, height, width, 3) uint8 of configurations q (T, nq); ``ghost_q`` (T, nq)
+    drawn translucent in the same scene; ``labels`` one string per frame, top left."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != system.nq:
+        raise ValueError(f"q must have shape (T, {system.nq}), got {q.shape}")
+    if ghost_q is not None and np.shape(ghost_q) != q.shape:
+        raise ValueError(f"ghost_q must have the shape of q {q.shape}, got {np.shape(ghost_q)}")
+    if labels is not None and len(labels) != len(q):
+        raise ValueError(f"{len(labels)} labels for {len(q)} frames")
+    m = system.model
+    d, g = mujoco.MjData(m), mujoco.MjData(m)
+    opt, pert = mujoco.MjvOption(), mujoco.MjvPerturb()
+    out = np.empty((len(q), height, width, 3), dtype=np.uint8)
+    r = _renderer(m, width, height)
+    try:
+        for k in range(len(q)):
+            d.qpos[:] = q[k]
+            mujoco.mj_forward(m, d)
+            r.update_scene(d, camera=camera)
+            if ghost_q is not None:
+                g.qpos[:] = ghost_q[k]
+                mujoco.mj_forward(m, g)
+                n0 = r.scene.ngeom
+                mujoco.mjv_addGeoms(m, g, opt, pert, mujoco.mjtCatBit.mjCAT_DYNAMIC, r.scene)
+                for i in range(n0, r.scene.ngeom):
+                    r.scene.geoms[i].rgba[3] = GHOST_ALPHA
+            out[k] = r.render()
+            if labels is not None:
+                out[k] = _label(out[k], labels[k])
+    finally:
+        r.close()
+    return out
+
+
+def write_video(path, video: np.ndarray, fps: float = 20.0) -> Path:
+    """Write frames (T, H, W, 3) to ``path`` (.mp4 or .gif), atomically: a partial file is never
+    left behind under the final name."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".mp4", ".gif"):
+        raise ValueError(f"video path must end in .mp4 or .gif, got {path.name!r}")
+    shapes = {np.shape(f) for f in video}
+    if len(video) == 0 or len(shapes) != 1 or len(next(iter(shapes))) != 3 \
+            or next(iter(shapes))[2] != 3:
+        raise ValueError(f"frames must be a non-empty sequence of equal (H, W, 3) images, got "
+                         f"shapes {sorted(shapes)}")
+    if not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
+        raise OSError(f"cannot write the video {path}: {path.parent} is not a writable folder")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=suffix)
+    os.close(fd)
+    options = (dict(fps=fps, codec="libx264", quality=7, macro_block_size=8) if suffix == ".mp4"
+               else dict(duration=1000.0 / fps, loop=0))
+    try:
+        with imageio.get_writer(tmp, **options) as writer:    # closed (ffmpeg ended) on error too
+            for f in video:
+                writer.append_data(np.asarray(f, dtype=np.uint8))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def time_labels(t, u=None) -> list[str]:
+    """'t = 1.25 s   u = +0.42' per frame (u of the step that starts at that frame)."""
+    out = []
+    for k, tk in enumerate(t):
+        text = f"t = {tk:5.2f} s"
+        if u is not None and len(u):
+            uk = np.atleast_1d(u[min(k, len(u) - 1)])
+            text += "   u = " + ", ".join(f"{x:+.2f}" for x in uk)
+        out.append(text)
+    return out
