@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import torch
 
-from symoden_bench.field import Geometry, VectorField, _tracked
+from symoden_bench.field import Geometry, VectorField, tracked
 from symoden_bench.nn import MLP
 
 
@@ -32,7 +32,7 @@ class HNN(VectorField):
     def forward(self, x, u):
         keep_graph = torch.is_grad_enabled()
         with torch.enable_grad():
-            x = _tracked(x)
+            x = tracked(x)
             dH, = torch.autograd.grad(self.hamiltonian(x).sum(), x, create_graph=keep_graph)
         d = self.geometry.dof
         return torch.cat([dH[..., d:], -dH[..., :d]], dim=-1)

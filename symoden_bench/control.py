@@ -11,6 +11,7 @@ system's energy at will.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,7 +87,7 @@ def learned_controller(model, task, **law) -> EnergyShaping:
                          f"energy shaping needs a learned V and g (use a SymODEN run)")
     _require_fully_actuated(task.sys)
     G = Geometry.of(task)
-    model = model.double()
+    model = copy.deepcopy(model).double()        # float64 for the law; the caller's model stays
 
     def y_of(q):
         return task.observe(q, torch.zeros_like(q))[..., :G.dy]

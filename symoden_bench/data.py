@@ -22,6 +22,7 @@ of its arrays, checked on load: a corrupt file is regenerated, never used.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -234,7 +235,7 @@ def load(task: Task | str, n_train: int = 64, seed: int = 0, cache_dir=None, *,
         if bar is not None:
             bar.close()
     _write(path, ds)
-    return Dataset(**{**ds.__dict__, "path": path})
+    return dataclasses.replace(ds, path=path)
 
 
 class _Corrupt(Exception):

@@ -118,7 +118,7 @@ class VectorField(nn.Module):
         return {"family": self.family, "geometry": asdict(self.geometry), "arch": self.arch}
 
 
-def _tracked(y: torch.Tensor) -> torch.Tensor:
+def tracked(y: torch.Tensor) -> torch.Tensor:
     """y itself if autograd tracks it, else a leaf copy that it does (needed for input gradients)."""
     return y if y.requires_grad else y.detach().requires_grad_(True)
 
@@ -170,7 +170,7 @@ class PhaseSpaceField(VectorField):
         G = self.geometry
         with torch.enable_grad():
             y, s = G.split(x)
-            y = _tracked(y)
+            y = tracked(y)
             M_inv = self.M_inv_net(y) if self.M_inv_net is not None else None
             p = s if G.kind == "qp" else torch.linalg.solve(M_inv, s.unsqueeze(-1)).squeeze(-1)
             qdot, pdot = self.rates(y, p, u, M_inv)

@@ -33,6 +33,7 @@ def get(name: str) -> type[VectorField]:
 
 
 def supports(name: str, task) -> bool:
+    """Whether family ``name`` can be built for ``task``."""
     try:
         get(name).check_supports(Geometry.of(task))
     except UnsupportedTask:
