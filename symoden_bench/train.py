@@ -190,9 +190,14 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
     so a long run shows its progress; ``model.pt`` appears only when the run finished. Raises
     `Diverged` after recording a diverged run."""
     c = config.resolved()
+    task = tasks.get(c.task)
+    if dataset is not None and (dataset.task.name, dataset.n_train, dataset.seed) != (
+            c.task, c.n_train, c.data_seed):
+        raise ValueError(f"the dataset given ({dataset.name}, n_train {dataset.n_train}, seed "
+                         f"{dataset.seed}) is not the config's ({task.id}, n_train {c.n_train}, "
+                         f"seed {c.data_seed})")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    task = tasks.get(c.task)
     ds = dataset or data.load(task, c.n_train, c.data_seed)
     dtype, device = _DTYPES[c.dtype], torch.device(c.device)
     torch.manual_seed(c.seed)

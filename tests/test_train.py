@@ -119,6 +119,13 @@ def test_bad_config_fails_before_work(kwargs, error, match, tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+def test_a_dataset_that_is_not_the_configs_is_refused(tmp_path):
+    ds = data.load("pendulum-embed", n_train=16)
+    with pytest.raises(ValueError, match="is not the config's"):
+        train(TrainConfig(task="pendulum-embed", n_train=64), tmp_path / "run", dataset=ds)
+    assert not (tmp_path / "run").exists()
+
+
 def test_divergence_stops_and_is_recorded(tmp_path, monkeypatch):
     import symoden_bench.train as T
     calls = {"n": 0}
