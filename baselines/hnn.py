@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import torch
 
-from symoden_bench.field import Geometry, VectorField, tracked
+from symoden_bench.field import Geometry, VectorField, linearize
 from symoden_bench.nn import MLP
 
 
@@ -30,9 +30,7 @@ class HNN(VectorField):
         return self.net(x).squeeze(-1)
 
     def forward(self, x, u):
-        keep_graph = torch.is_grad_enabled()
-        with torch.enable_grad():
-            x = tracked(x)
-            dH, = torch.autograd.grad(self.hamiltonian(x).sum(), x, create_graph=keep_graph)
+        H = linearize(self.net, x)           # dH/dx in closed form: no double backward to train
+        dH = H.vjp(torch.ones_like(H.out))
         d = self.geometry.dof
         return torch.cat([dH[..., d:], -dH[..., :d]], dim=-1)

@@ -13,6 +13,8 @@ from typing import ClassVar
 import torch
 from torch import nn
 
+from symoden_bench.nn import Linearized
+
 
 class UnsupportedTask(ValueError):
     """A model family cannot be built for a task (e.g. it needs momenta the task does not give)."""
@@ -146,6 +148,25 @@ def directional_derivative(out: torch.Tensor, y: torch.Tensor, ydot: torch.Tenso
     return jvp
 
 
+def linearize(f, y: torch.Tensor) -> Linearized:
+    """f at y with its input derivatives: in closed form where f knows them (`symoden_bench.nn`
+    blocks), else by autograd with create_graph (any module, e.g. true physics plugged in)."""
+    if hasattr(f, "linearize"):
+        return f.linearize(y)
+    with torch.enable_grad():
+        y = tracked(y)
+        out = f(y)
+
+    def jvp(ydot):
+        with torch.enable_grad():
+            return directional_derivative(out, y, ydot)
+
+    def vjp(cot):
+        with torch.enable_grad():
+            return input_grad((out,), y, (cot,))
+    return Linearized(out, jvp, vjp)
+
+
 class PhaseSpaceField(VectorField):
     """Skeleton of the families that work in phase space (q, p) through a learned M^-1(y).
 
@@ -157,8 +178,9 @@ class PhaseSpaceField(VectorField):
 
     M_inv_net: nn.Module | None
 
-    def rates(self, y, p, u, M_inv):
-        """(dq/dt, dp/dt), each (B, dof), at positions y (B, dy), momenta p, controls u."""
+    def rates(self, y, p, u, M_inv: Linearized | None):
+        """(dq/dt, dp/dt), each (B, dof), at positions y (B, dy), momenta p, controls u;
+        ``M_inv`` the linearized M^-1 network at y (its ``out`` (B, dof, dof))."""
         raise NotImplementedError
 
     def forward(self, x, u):
@@ -168,18 +190,15 @@ class PhaseSpaceField(VectorField):
 
     def _forward(self, x, u):
         G = self.geometry
-        with torch.enable_grad():
-            y, s = G.split(x)
-            y = tracked(y)
-            M_inv = self.M_inv_net(y) if self.M_inv_net is not None else None
-            p = s if G.kind == "qp" else torch.linalg.solve(M_inv, s.unsqueeze(-1)).squeeze(-1)
-            qdot, pdot = self.rates(y, p, u, M_inv)
-            if G.kind == "qp":
-                return torch.cat([qdot, pdot], dim=-1)
-            ydot = G.y_rate(y, qdot)
-            dM_inv = directional_derivative(M_inv, y, ydot)
-            vdot = (dM_inv @ p.unsqueeze(-1) + M_inv @ pdot.unsqueeze(-1)).squeeze(-1)
-            return torch.cat([ydot, vdot], dim=-1)
+        y, s = G.split(x)
+        M = linearize(self.M_inv_net, y) if self.M_inv_net is not None else None
+        p = s if G.kind == "qp" else _solve(M.out, s)
+        qdot, pdot = self.rates(y, p, u, M)
+        if G.kind == "qp":
+            return torch.cat([qdot, pdot], dim=-1)
+        ydot = G.y_rate(y, qdot)
+        vdot = (M.jvp(ydot) @ p.unsqueeze(-1) + M.out @ pdot.unsqueeze(-1)).squeeze(-1)
+        return torch.cat([ydot, vdot], dim=-1)
 
     def momentum(self, x):
         """p of observations x: x's second half (qp), or M(y) v (embed)."""
@@ -187,3 +206,17 @@ class PhaseSpaceField(VectorField):
         if self.geometry.kind == "qp":
             return s
         return torch.linalg.solve(self.M_inv_net(y), s.unsqueeze(-1)).squeeze(-1)
+
+
+def _solve(A, b):
+    """A^-1 b for a batch of small SPD matrices A (B, d, d), b (B, d); closed form for d <= 2
+    (cheaper than a batched LU at the sizes of these tasks)."""
+    d = A.shape[-1]
+    if d == 1:
+        return b / A[..., 0]
+    if d == 2:
+        a, c, e = A[..., 0, 0], A[..., 0, 1], A[..., 1, 1]      # A symmetric: [[a, c], [c, e]]
+        det = a * e - c * c
+        return torch.stack([e * b[..., 0] - c * b[..., 1], a * b[..., 1] - c * b[..., 0]],
+                           dim=-1) / det.unsqueeze(-1)
+    return torch.linalg.solve(A, b.unsqueeze(-1)).squeeze(-1)

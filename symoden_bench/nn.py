@@ -1,10 +1,28 @@
 """Network blocks shared by every model family: tanh MLPs and a positive-definite matrix net.
-Imports neither the SymODEN models nor ``baselines`` (both import this)."""
+Imports neither the SymODEN models nor ``baselines`` (both import this).
+
+Both blocks can `linearize`: return their value at y with closed-form input derivatives (a
+forward tangent and a vector-Jacobian product), built from ordinary differentiable ops. A vector
+field that needs dH/dy or d/dt(M^-1) then costs one forward and one backward pass for the
+parameter gradient, instead of the double (or triple) backward of autograd with create_graph.
+"""
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 from torch import nn
+
+
+class Linearized:
+    """A function F at a point y: ``out`` = F(y), ``jvp(ydot)`` = (dF/dy) ydot (shaped as out) and
+    ``vjp(cot)`` = cot^T dF/dy (shaped as y), each differentiable in the parameters."""
+
+    __slots__ = ("out", "jvp", "vjp")
+
+    def __init__(self, out: torch.Tensor, jvp: Callable, vjp: Callable):
+        self.out, self.jvp, self.vjp = out, jvp, vjp
 
 
 class MLP(nn.Module):
@@ -23,6 +41,28 @@ class MLP(nn.Module):
         for layer in self.layers[:-1]:
             x = torch.tanh(layer(x))
         return self.layers[-1](x)
+
+    def linearize(self, x: torch.Tensor) -> Linearized:
+        """The network at x (B, in_dim) with its closed-form input derivatives: tanh' = 1 - tanh^2
+        at each hidden layer, kept from the forward pass."""
+        slopes = []
+        for layer in self.layers[:-1]:
+            x = torch.tanh(layer(x))
+            slopes.append(1 - x * x)
+        out = self.layers[-1](x)
+        weights = [layer.weight for layer in self.layers]
+
+        def jvp(xdot):
+            for W, s in zip(weights[:-1], slopes):
+                xdot = s * (xdot @ W.T)
+            return xdot @ weights[-1].T
+
+        def vjp(cot):
+            g = cot @ weights[-1]
+            for W, s in zip(reversed(weights[:-1]), reversed(slopes)):
+                g = (g * s) @ W
+            return g
+        return Linearized(out, jvp, vjp)
 
     @property
     def widths(self) -> tuple[int, ...]:
@@ -45,6 +85,23 @@ class PositiveDefinite(nn.Module):
         L = _scatter_tril(self.net(y), self.d, self.rows, self.cols)
         eye = torch.eye(self.d, dtype=y.dtype, device=y.device)
         return L @ L.transpose(-1, -2) + self.eps * eye
+
+    def linearize(self, y: torch.Tensor) -> Linearized:
+        """A(y) with dA/dt = Ldot L^T + L Ldot^T along ydot, and the cotangent C of A pulled back
+        through L: dL = (C + C^T) L, restricted to the lower triangle."""
+        net = self.net.linearize(y)
+        L = _scatter_tril(net.out, self.d, self.rows, self.cols)
+        eye = torch.eye(self.d, dtype=y.dtype, device=y.device)
+        A = L @ L.transpose(-1, -2) + self.eps * eye
+
+        def jvp(ydot):
+            Ldot_Lt = _scatter_tril(net.jvp(ydot), self.d, self.rows, self.cols) @ L.transpose(-1, -2)
+            return Ldot_Lt + Ldot_Lt.transpose(-1, -2)
+
+        def vjp(C):
+            dL = (C + C.transpose(-1, -2)) @ L
+            return net.vjp(dL[..., self.rows, self.cols])
+        return Linearized(A, jvp, vjp)
 
 
 def _scatter_tril(entries, d, rows, cols):

@@ -163,3 +163,53 @@ def test_gradients_reach_every_parameter(family, rng):
             assert p.grad is None or p.grad.abs().sum() == 0
             continue
         assert p.grad is not None and p.grad.abs().sum() > 0, pname
+
+
+class _Opaque(torch.nn.Module):
+    """A network seen only through its forward pass: hides `linearize`, so the vector field
+    falls back to autograd (create_graph) for the input derivatives."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net = net
+
+    def forward(self, y):
+        return self.net(y)
+
+
+def _hide_closed_forms(model):
+    for name, child in list(model.named_children()):
+        if hasattr(child, "linearize"):
+            setattr(model, name, _Opaque(child))
+    return model
+
+
+CLOSED_FORM_CASES = [(f, t) for t in ("pendulum-qp", "pendulum-embed", "cartpole", "acrobot-fa")
+                     for f in models.names() if models.supports(f, tasks.get(t))]
+
+
+@pytest.mark.parametrize("family, name", CLOSED_FORM_CASES)
+def test_closed_form_derivatives_are_autograds(family, name, rng):
+    """The fast path (tanh-MLP input derivatives in closed form) computes the same vector field
+    and the same parameter gradient of a loss as autograd with create_graph, float64, to 1e-10."""
+    import copy
+
+    task = tasks.get(name)
+    torch.manual_seed(1)
+    fast = _scramble(models.build(family, task).double())
+    slow = _hide_closed_forms(copy.deepcopy(fast))
+    q0, v0 = task.sample_initial(rng, 16)
+    x = task.observe(torch.tensor(q0), torch.tensor(v0))
+    u = torch.tensor(rng.uniform(-2, 2, (16, task.nu)))
+    outs = []
+    for m in (fast, slow):
+        m.zero_grad()
+        f = m(x, u)
+        f.pow(2).sum().backward()
+        grads = torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).flatten()
+                           for p in m.parameters()])
+        outs.append((f.detach(), grads))
+    (f1, g1), (f2, g2) = outs
+    assert torch.allclose(f1, f2, rtol=1e-10, atol=1e-12)
+    assert (g1 - g2).norm() <= 1e-10 * g2.norm()
+    assert g2.norm() > 0

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import torch
 
-from symoden_bench.field import Geometry, PhaseSpaceField, input_grad
+from symoden_bench.field import Geometry, PhaseSpaceField, linearize
+from symoden_bench.nn import Linearized
 from symoden_bench.nn import MLP, PositiveDefinite
 
 # Hidden widths of appendix A (REFERENCE.md), by paper task; 5 and 6 take those of 3 and 4.
@@ -73,12 +74,11 @@ class SymODEN(_Hamiltonian):
         M_inv = self.M_inv_net(y)
         return 0.5 * (p * (M_inv @ p.unsqueeze(-1)).squeeze(-1)).sum(-1) + self.V_net(y)
 
-    def hamiltonian_grads(self, y, p, M_inv):
-        # dH/dy at fixed p, as one vector-Jacobian product of (M^-1, V) with (p p^T / 2, 1)
-        V = self.V_net(y)
-        dH_dy = input_grad((M_inv, V), y,
-                           (0.5 * p.unsqueeze(-1) * p.unsqueeze(-2), torch.ones_like(V)))
-        return dH_dy, (M_inv @ p.unsqueeze(-1)).squeeze(-1)
+    def hamiltonian_grads(self, y, p, M_inv: Linearized):
+        # dH/dy at fixed p: vector-Jacobian products of M^-1 with p p^T / 2 and of V with 1
+        V = linearize(self.V_net, y)
+        dH_dy = M_inv.vjp(0.5 * p.unsqueeze(-1) * p.unsqueeze(-2)) + V.vjp(torch.ones_like(V.out))
+        return dH_dy, (M_inv.out @ p.unsqueeze(-1)).squeeze(-1)
 
 
 class Unstructured(_Hamiltonian):
@@ -107,9 +107,8 @@ class Unstructured(_Hamiltonian):
         return self.H_net(torch.cat([y, self.momentum(x)], dim=-1))
 
     def hamiltonian_grads(self, y, p, M_inv):
-        z = torch.cat([y, p], dim=-1)         # partials of H at the node z, not through p(y)
-        H = self.H_net(z)
-        dz = input_grad((H,), z, (torch.ones_like(H),))
+        H = linearize(self.H_net, torch.cat([y, p], dim=-1))   # partials at (y, p), not via p(y)
+        dz = H.vjp(torch.ones_like(H.out))
         return dz[..., :self.geometry.dy], dz[..., self.geometry.dy:]
 
 
@@ -122,3 +121,8 @@ class _Scalar(torch.nn.Module):
 
     def forward(self, z):
         return self.net(z).squeeze(-1)
+
+    def linearize(self, z):
+        f = self.net.linearize(z)
+        return Linearized(f.out.squeeze(-1), lambda zdot: f.jvp(zdot).squeeze(-1),
+                          lambda cot: f.vjp(cot.unsqueeze(-1)))

@@ -1,0 +1,85 @@
+"""Training throughput of SymODEN, the fast path against the reference method (`reference.py`,
+the paper's public code's way), on tasks 2 and 3 at the paper's settings: one Adam update over one
+control group's windows (1088 windows of tau = 3). In one run, so that their ratio is fair: the
+table's parentheses give each row's time relative to the fastest of its group.
+
+    pytest tests/benchmarks/test_bench_training.py --benchmark-enable --benchmark-only
+
+``extra_info``: window-steps per update (windows x tau), the loss, the peak resident memory.
+
+The equivalence test (fast path and reference give the same loss and gradient for the same
+weights and data, float64) runs in the default test suite.
+"""
+
+import resource
+
+import pytest
+import torch
+
+from symoden_bench import data, models, tasks
+from symoden_bench.train import TrainConfig, loss_fn, training_batches
+from tests.benchmarks.reference import ReferenceField, reference_loss
+
+TASKS = ("pendulum-embed", "cartpole")
+METHODS = ("fast", "reference", "reference-no-adjoint")
+
+
+def _group(name, dtype, group=1):
+    """A fresh SymODEN (seed 0, the paper's widths) and one control group's windows."""
+    task = tasks.get(name)
+    ds = data.load(task, n_train=64)
+    torch.manual_seed(0)
+    model = models.build("symoden", task).to(dtype)
+    x0, target, u, g = (torch.as_tensor(a) for a in
+                        training_batches(TrainConfig(task=name, model="symoden").resolved(), ds))
+    idx = torch.nonzero(g == group).squeeze(-1)
+    return task, model, x0[idx].to(dtype), target[idx].to(dtype), u[idx].to(dtype)
+
+
+def _loss(method, task, model, x0, target, u):
+    if method == "fast":
+        return loss_fn(model, x0, target, u, task.dt, "rk4", "trajectory")
+    return reference_loss(ReferenceField(model), x0, target, u, task.dt,
+                          adjoint=method == "reference")
+
+
+def _flat_grad(model):
+    return torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).flatten()
+                      for p in model.parameters()])
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_fast_path_is_the_reference(name):
+    """Same loss and gradient, float64, to 1e-6 relative (round-off: ~1e-15 is seen); the
+    reference's own solver here is classic RK4 without the adjoint."""
+    task, model, x0, target, u = _group(name, torch.float64)
+    out = {}
+    for method in ("fast", "reference-no-adjoint"):
+        model.zero_grad()
+        loss = _loss(method, task, model, x0, target, u)
+        loss.backward()
+        out[method] = loss.item(), _flat_grad(model)
+    (l1, g1), (l2, g2) = out["fast"], out["reference-no-adjoint"]
+    assert abs(l1 - l2) <= 1e-6 * abs(l2)
+    assert (g1 - g2).norm() <= 1e-6 * g2.norm()
+    assert g2.norm() > 0
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("name", TASKS)
+def test_training_update(benchmark, name, method):
+    task, model, x0, target, u = _group(name, torch.float32)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+
+    def update():
+        loss = _loss(method, task, model, x0, target, u)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        return loss.item()
+    benchmark.group = f"training update, SymODEN, {name}"
+    loss = benchmark.pedantic(update, rounds=3, warmup_rounds=1)
+    benchmark.extra_info.update(
+        window_steps=len(x0) * target.shape[1], loss=loss, threads=torch.get_num_threads(),
+        peak_rss_MiB=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    assert loss == loss
