@@ -34,9 +34,10 @@ def _data(args) -> int:
 
 def _print_metrics(m: dict) -> None:
     print(f"  {'split':<22} {'mean':>12} {'std':>12}   (per-trajectory squared error)")
-    rows = [("train", m["train"]), ("test", m["test"]), ("prediction", m["prediction"]),
-            ("prediction, unseen ICs", m["prediction_unseen"])]
-    rows += [(f"controls: {k}", v) for k, v in m["controls_unseen"].items()]
+    rows = [("train", m["train"]), ("test", m["test"]), ("prediction", m["prediction"])]
+    if "prediction_unseen" in m:
+        rows.append(("prediction, unseen ICs", m["prediction_unseen"]))
+    rows += [(f"controls: {k}", v) for k, v in m.get("controls_unseen", {}).items()]
     for name, v in rows:
         print(f"  {name:<22} {v['mean']:>12.4g} {v['std']:>12.4g}")
     d = m["energy_drift_unforced"]
@@ -49,23 +50,15 @@ def _print_metrics(m: dict) -> None:
 
 
 def _evaluate_run(path, solver) -> int:
-    from symoden_bench import data, metrics
-    from symoden_bench.train import load_run, write_json
+    from symoden_bench import score
 
-    run = load_run(path)
-    c = run.config
-    ds = data.load(c.task, c.n_train, c.data_seed)
-    m = metrics.evaluate(run.model, ds, solver=solver or c.solver)
-    m["run"] = {"model": c.model, "task": c.task, "n_params": run.model.n_params,
-                "epochs": c.epochs, "updates": c.updates, "batch": c.batch,
-                "train_wall_s": run.history["wall_s"][-1]}
-    write_json(run.path / "metrics.json", m)
-    from symoden_bench.plots import evaluation_figure
-    figure = evaluation_figure(m, run.path / "evaluation.png", f"{c.model} on {ds.name}")
-    print(f"{c.model} on {ds.name}: {run.model.n_params} parameters, {c.epochs} epochs = "
-          f"{c.updates} updates (batch: {c.batch}), trained in {run.history['wall_s'][-1]:.0f} s")
+    m = score.score_run(path, solver)
+    r = m["run"]
+    print(f"{r['model']} on {m['dataset']['dataset']}: {r['n_params']} parameters, {r['epochs']} "
+          f"epochs = {r['updates']} updates (batch: {r['batch']}), trained in "
+          f"{r['train_wall_s']:.0f} s")
     _print_metrics(m)
-    print(f"  written to {run.path / 'metrics.json'} and {figure}")
+    print(f"  written to {path}/metrics.json and {path}/evaluation.png")
     return 0
 
 
@@ -192,6 +185,90 @@ def _render(args) -> int:
     return 0
 
 
+def _run(args) -> int:
+    from symoden_bench import report, runner, sweep
+
+    overrides = list(args.set or [])
+    for key, value in (("tasks", args.tasks), ("models", args.models), ("seeds", args.seeds)):
+        if value:
+            items = [v.strip() for v in value.split(",") if v.strip()]
+            quoted = ", ".join(v if key == "seeds" else f'"{v}"' for v in items)
+            overrides.append(f"sweep.{key}=[{quoted}]")
+    if args.device:
+        overrides.append(f'train.device="{args.device}"')
+    try:
+        preset = sweep.load(args.preset, overrides)
+    except sweep.PresetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = args.out or f"results/{preset.name}"
+    try:
+        summary = runner.run_sweep(preset, out, backend=args.backend, workers=args.workers,
+                                   threads=args.threads, address=args.address,
+                                   progress=not args.quiet)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: finished runs are kept in {out}; run the same command to resume",
+              file=sys.stderr)
+        return 130
+    print(f"{preset.name}: {len(summary.finished)} finished, {len(summary.skipped)} already done, "
+          f"{len(summary.diverged)} diverged, {len(summary.failed)} failed, "
+          f"{len(summary.unfinished)} unfinished, in {summary.wall_s:.0f} s")
+    if not args.no_report:
+        path = report.write(out)
+        print(f"report: {path / 'report.html'} (and report.md, results.csv, results.json)")
+    if summary.unfinished:
+        print("some runs did not finish (a worker died?): run the same command to resume",
+              file=sys.stderr)
+    return 0 if summary.complete else 1
+
+
+def _report(args) -> int:
+    from symoden_bench import report
+    path = report.write(args.results, args.out)
+    print(f"report: {path / 'report.html'} (and report.md, results.csv, results.json, figures/)")
+    return 0
+
+
+def _score(args) -> int:
+    import importlib
+    import json
+
+    from symoden_bench import runner, score, tasks
+    from symoden_bench.train import write_json
+
+    task = tasks.get(args.task)
+    if args.predictions:
+        m = score.score_predictions(args.predictions, task, args.n_train, args.data_seed)
+        source = str(args.predictions)
+    else:
+        mod, _, attr = args.field.partition(":")
+        if not attr:
+            raise ValueError(f"--field must be MODULE:ATTRIBUTE, got {args.field!r}")
+        f = getattr(importlib.import_module(mod), attr)
+        if isinstance(f, type) or (callable(f) and getattr(f, "__name__", "") == "make"):
+            f = f()
+        m = score.score_model(f, task, args.n_train, args.data_seed)
+        source = args.field
+    print(f"{args.name} on {m['dataset']['dataset']} ({source}):")
+    _print_metrics(m)
+    if args.results:
+        store = runner.open_store(args.results)
+        run_id = f"{task.name}.{args.name}.n{args.n_train}.external"
+        d = store / "runs" / run_id
+        d.mkdir(parents=True, exist_ok=True)
+        write_json(d / "spec.json", {"external": {"name": args.name, "task": task.name,
+                                                   "source": source},
+                                     "config": {"task": task.name, "model": args.name,
+                                                "n_train": args.n_train,
+                                                "data_seed": args.data_seed, "seed": 0}})
+        write_json(d / "metrics.json", m)
+        write_json(d / "result.json", {"id": run_id, "status": "finished"})
+        print(f"  added to {store} as {run_id}: 'symoden-bench report {store}' shows it")
+    else:
+        print(json.dumps({k: m[k] for k in ("train", "test", "prediction")}))
+    return 0
+
+
 def _batch(text: str):
     if text in ("group", "full"):
         return text
@@ -297,6 +374,56 @@ def _parser() -> argparse.ArgumentParser:
                    help="in the video, the learned model's open-loop prediction as a ghost")
     c.add_argument("--plot", metavar="FILE", help="write the states and controls (.png)")
     c.set_defaults(func=_control)
+
+    from symoden_bench import sweep
+    rn = sub.add_parser(
+        "run", help="run a benchmark preset (sweep of trainings), then write its report",
+        description="Expand a preset into runs (task x family x size x horizon x seed), train and "
+                    "score each into its own folder of the results store, resume where an earlier "
+                    "call stopped (finished runs are skipped), and write the report. Presets: "
+                    + ", ".join(sweep.names()) + " (or a path to a .toml file).")
+    rn.add_argument("preset", metavar="PRESET", help=f"one of {', '.join(sweep.names())}, or FILE.toml")
+    rn.add_argument("--out", metavar="DIR", help="results store (default: results/PRESET)")
+    rn.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="override a preset value, e.g. train.epochs=200 (repeatable)")
+    rn.add_argument("--tasks", metavar="A,B", help="only these tasks")
+    rn.add_argument("--models", metavar="A,B", help="only these families")
+    rn.add_argument("--seeds", metavar="0,1", help="these seeds")
+    rn.add_argument("--device", help="cpu or cuda (one run per GPU)")
+    rn.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="local process pool (default) or Ray (pip install 'symoden-bench[ray]')")
+    rn.add_argument("--address", help="Ray cluster address (default: start Ray locally)")
+    rn.add_argument("--workers", type=_count(1), help="runs at once (default: one per core)")
+    rn.add_argument("--threads", type=_count(1), help="torch threads per run (default: "
+                                                      "cores / workers)")
+    rn.add_argument("--no-report", action="store_true", help="do not write the report")
+    rn.add_argument("--quiet", action="store_true", help="no progress bars")
+    rn.set_defaults(func=_run)
+
+    rp = sub.add_parser("report", help="write the report of a results store",
+                        description="Tables beside the paper's numbers, figures, runs, "
+                                    "provenance: report.md, report.html (self-contained), "
+                                    "results.csv, results.json.")
+    rp.add_argument("results", metavar="RESULTS_DIR", help="a results store ('run' writes one)")
+    rp.add_argument("--out", metavar="DIR", help="report folder (default: RESULTS_DIR/report)")
+    rp.set_defaults(func=_report)
+
+    sc = sub.add_parser(
+        "score", help="score your own model or predictions on a task's frozen dataset",
+        description="Score a model that is not ours with the benchmark's metrics: a torch vector "
+                    "field f(x, u) -> dx/dt (--field MODULE:ATTR, a module instance, a class or a "
+                    "function named make that builds one), or a .npz of predicted trajectories "
+                    "(--predictions; format in symoden_bench.score). With --results the scores "
+                    "join a results store, beside our families in its report.")
+    sc.add_argument("--task", required=True, choices=tasks.names(), metavar="TASK")
+    how = sc.add_mutually_exclusive_group(required=True)
+    how.add_argument("--predictions", metavar="FILE.npz", help="predicted trajectories")
+    how.add_argument("--field", metavar="MODULE:ATTR", help="an importable vector field")
+    sc.add_argument("--name", default="external", help="its name in the report")
+    sc.add_argument("--n-train", type=_count(1), default=64, metavar="N")
+    sc.add_argument("--data-seed", type=_count(0), default=0)
+    sc.add_argument("--results", metavar="DIR", help="add the scores to this results store")
+    sc.set_defaults(func=_score)
 
     r = sub.add_parser("render", help="video of a ground-truth test trajectory (+ a model's ghost)",
                        description="Render a test trajectory of a task from MuJoCo off-screen, "

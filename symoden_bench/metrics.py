@@ -111,16 +111,23 @@ def learned_functions(model, task, n: int = 1024) -> dict:
     return out
 
 
-def evaluate(model, ds: Dataset, solver: str = "rk4", seed: int = 0) -> dict:
-    """Every metric of one trained model on its dataset (JSON-able)."""
-    task = ds.task
-    model.eval()
-    out = {"dataset": ds.provenance(), "solver": solver}
-    preds = {}
-    for name, split in ds.splits().items():
-        out[name], preds[name] = split_error(model, split, task.dt, solver)
+SPLITS = ("train", "test", "prediction")
 
-    # energy: MSE(t) over the test set, the analytic energy of predicted vs true states
+
+def prediction_scores(ds: Dataset, preds: dict) -> dict:
+    """The scores that need only predicted trajectories of the three splits (``preds[name]``
+    shaped as ``ds.<name>.x``): per-trajectory errors, MSE(t) and the analytic energy along a test
+    trajectory, the energy drift of the unforced predictions."""
+    task = ds.task
+    out = {}
+    for name, split in ds.splits().items():
+        pred = np.asarray(preds[name], dtype=np.float64)
+        if pred.shape != split.x.shape:
+            raise ValueError(f"predictions of the {name} split must have shape "
+                             f"{split.x.shape}, got {pred.shape}")
+        if not np.all(np.isfinite(pred)):
+            raise ValueError(f"predictions of the {name} split are not all finite")
+        out[name] = _stats(trajectory_errors(pred, split.x))
     test = ds.test
     out["mse_t"] = ((preds["test"] - test.x) ** 2).sum(-1).mean(0).tolist()
     zero = [i for i, u in enumerate(task.controls) if not any(u)][0]
@@ -133,6 +140,18 @@ def evaluate(model, ds: Dataset, solver: str = "rk4", seed: int = 0) -> dict:
         "mean": float(np.abs(E - E[:, :1]).max(1).mean()),
         "max": float(np.abs(E - E[:, :1]).max()),
         "ground_truth_max": float(np.abs(E_true - E_true[:, :1]).max())}
+    return out
+
+
+def evaluate(model, ds: Dataset, solver: str = "rk4", seed: int = 0) -> dict:
+    """Every metric of one trained model on its dataset (JSON-able)."""
+    task = ds.task
+    model.eval()
+    out = {"dataset": ds.provenance(), "solver": solver}
+    preds = {name: split_error(model, split, task.dt, solver)[1]
+             for name, split in ds.splits().items()}
+    out.update(prediction_scores(ds, preds))
+    test = ds.test
 
     # off the training distribution, from the test initial conditions
     q0, v0 = test.q[:test.n_ic, 0], test.v[:test.n_ic, 0]
@@ -157,6 +176,6 @@ def evaluate(model, ds: Dataset, solver: str = "rk4", seed: int = 0) -> dict:
                     rollout(model, x_true[:, 0], uc, steps, task.dt, solver), x_true))
         unseen[f"constant_{mag:g}"] = _stats(np.concatenate(errs))
     out["controls_unseen"] = unseen
-    if {"M_inv", "V", "g"} <= type(model).exposes:
+    if {"M_inv", "V", "g"} <= getattr(type(model), "exposes", frozenset()):
         out["learned"] = learned_functions(model, task)
     return out

@@ -69,6 +69,68 @@ def control_figure(run, names, u_names, path, title: str = "") -> Path:
     return _save(fig, path)
 
 
+def _pyplot():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def task_curves_figure(task_id: str, curves: dict, path) -> Path:
+    """The report's per-task figure: MSE(t) over the test set and the total energy along a test
+    trajectory, one line per family, ground truth dashed. ``curves``: family -> metrics.json."""
+    plt = _pyplot()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.3), constrained_layout=True)
+    truth = None
+    for k, (family, m) in enumerate(sorted(curves.items())):
+        t = m["energy_along_test"]["t"]
+        a.semilogy(t, [max(v, 1e-16) for v in m["mse_t"]], color=f"C{k}", label=family)
+        b.plot(t, m["energy_along_test"]["predicted"], color=f"C{k}", label=family)
+        truth = (t, m["energy_along_test"]["true"])
+    if truth is not None:
+        b.plot(*truth, "k--", label="ground truth")
+    a.set(xlabel="t (s)", ylabel="squared error", title=f"{task_id}: MSE(t), test set")
+    b.set(xlabel="t (s)", ylabel="total energy (J)", title="energy along a test trajectory (u = 0)")
+    a.legend(frameon=False, fontsize=8)
+    b.legend(frameon=False, fontsize=8)
+    return _save(fig, path)
+
+
+def learned_figure(task_id: str, learned: dict, path) -> Path:
+    """Learned M^-1, V, g against the truth on a one-coordinate task, after the scale beta."""
+    plt = _pyplot()
+    grid, beta = learned["grid"], learned["beta"]
+    fig, axes = plt.subplots(1, 3, figsize=(10, 3.0), constrained_layout=True)
+    for ax, key, label in zip(axes, ("M_inv", "V", "g"), ("M^-1 / beta", "beta V + c", "beta g")):
+        ax.plot(grid["q"], grid[f"{key}_true"], "k--", label="true")
+        ax.plot(grid["q"], grid[key], color="C2", label=f"learned ({label})")
+        ax.set(xlabel="q (rad)", title=key.replace("_inv", "^-1"))
+        ax.legend(frameon=False, fontsize=8)
+    fig.suptitle(f"{task_id}: SymODEN's learned functions (beta = {beta:.4g})")
+    return _save(fig, path)
+
+
+def sizes_figure(task_id: str, ours: dict, paper: dict | None, path) -> Path:
+    """Train and prediction error against the number of training initial conditions (log-log).
+    ``ours``: family -> (n_train list, train errors, prediction errors); ``paper``: family ->
+    (n_train, train, prediction) of the paper's figure, drawn dashed."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.3), constrained_layout=True)
+    for k, family in enumerate(sorted(ours)):
+        n, tr, pr = ours[family]
+        axes[0].loglog(n, tr, "o-", color=f"C{k}", label=family)
+        axes[1].loglog(n, pr, "o-", color=f"C{k}", label=family)
+        if paper and family in paper:
+            pn, ptr, ppr = paper[family]
+            axes[0].loglog(pn, ptr, "--", color=f"C{k}", alpha=0.6)
+            axes[1].loglog(pn, ppr, "--", color=f"C{k}", alpha=0.6)
+    for ax, what in zip(axes, ("train", "prediction")):
+        ax.set(xlabel="training initial conditions", ylabel=f"{what} error",
+               title=f"{task_id}: {what} error (paper dashed)")
+        ax.legend(frameon=False, fontsize=8)
+    return _save(fig, path)
+
+
 def _save(fig, path) -> Path:
     import matplotlib.pyplot as plt
 

@@ -1,0 +1,272 @@
+"""The benchmark runner: a preset's runs, executed by a local process pool or by Ray, into a
+results store that survives interruption.
+
+Store layout (``RESULTS_DIR``)::
+
+    store.json            format version, package version, the sweeps run into it
+    runs/<run id>/        one run: spec.json, provenance.json, config.json, history.json,
+                          model.pt, metrics.json, evaluation.png, log.txt,
+                          result.json (written last: finished / diverged / failed),
+                          traceback.txt (a failed run's)
+
+A run is done when its ``result.json`` exists; `run_sweep` skips done runs and redoes any other
+(a half-finished run is cleared and started again). ``finished`` and ``diverged`` runs are kept;
+``failed`` ones (an exception, a killed worker) are retried by the next call. Every file is
+written atomically, so the report never reads a partial run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import sys
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+from symoden_bench import __version__
+from symoden_bench.sweep import Preset, RunSpec
+
+STORE_FORMAT = 1
+TERMINAL = ("finished", "diverged")
+
+
+class StoreError(ValueError):
+    """A results folder this version cannot use (another format, or not a store at all)."""
+
+
+def cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def _write_json(path: Path, obj) -> None:
+    from symoden_bench.train import write_json
+    write_json(path, obj)
+
+
+def open_store(out, create: bool = True) -> Path:
+    """The results folder ``out``, checked (or created): raises `StoreError` for a folder of
+    another format, naming the file and the key."""
+    out = Path(out)
+    meta = out / "store.json"
+    if meta.exists():
+        try:
+            info = json.loads(meta.read_text())
+        except json.JSONDecodeError as e:
+            raise StoreError(f"{meta}: not valid JSON ({e})") from None
+        if info.get("format") != STORE_FORMAT:
+            raise StoreError(f"{meta}: key 'format' is {info.get('format')!r}, this symoden-bench "
+                             f"({__version__}) reads format {STORE_FORMAT}; use a new results "
+                             f"folder (or the version that wrote it: {info.get('version')})")
+        return out
+    if not create:
+        raise StoreError(f"{out} is not a symoden-bench results folder (no store.json)")
+    if out.exists() and any(p.name != ".gitkeep" for p in out.iterdir()):
+        raise StoreError(f"{out} exists and is not a symoden-bench results folder (no "
+                         f"store.json); choose an empty or new folder")
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    _write_json(meta, {"format": STORE_FORMAT, "version": __version__, "sweeps": []})
+    return out
+
+
+def run_state(run_dir: Path) -> dict | None:
+    """The run's result.json, or None when it has none (never run, running, or interrupted)."""
+    try:
+        return json.loads((Path(run_dir) / "result.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def execute(spec: dict, run_dir: str, threads: int) -> dict:
+    """Train (and evaluate) one run into ``run_dir``; never raises for a failure of the run
+    itself: it is recorded in result.json (and traceback.txt). Runs in a worker process."""
+    import torch
+
+    from symoden_bench import provenance, score
+    from symoden_bench.train import Diverged, train
+
+    torch.set_num_threads(threads)
+    run_dir = Path(run_dir)
+    if run_dir.exists():                      # a half-finished run: start it again, cleanly
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True)
+    s = RunSpec.from_dict(spec)
+    _write_json(run_dir / "spec.json", spec)
+    _write_json(run_dir / "provenance.json", provenance.record(s.config.device))
+    t0 = time.time()
+    result = {"id": s.id, "started": t0}
+    try:
+        with open(run_dir / "log.txt", "w") as log:
+            run = train(s.config, run_dir, progress=False)
+            print(f"trained: {run.history['loss'][-1]:.4g} final loss, "
+                  f"{run.history['wall_s'][-1]:.1f} s", file=log)
+            if s.evaluate:
+                m = score.score_run(run_dir)
+                print(f"evaluated: test error {m['test']['mean']:.4g}", file=log)
+        result.update(status="finished", train_wall_s=run.history["wall_s"][-1])
+    except Diverged as e:
+        result.update(status="diverged", reason=str(e))
+    except Exception as e:                    # recorded, and the sweep goes on
+        (run_dir / "traceback.txt").write_text(traceback.format_exc())
+        result.update(status="failed", reason=f"{type(e).__name__}: {e}")
+    result["wall_s"] = time.time() - t0
+    _write_json(run_dir / "result.json", result)
+    return result
+
+
+@dataclass
+class Summary:
+    """What one `run_sweep` call did: run ids by outcome."""
+
+    total: int
+    skipped: list[str] = field(default_factory=list)
+    finished: list[str] = field(default_factory=list)
+    diverged: list[str] = field(default_factory=list)
+    failed: list[str] = field(default_factory=list)
+    unfinished: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+
+    @property
+    def complete(self) -> bool:
+        return not self.unfinished and not self.failed
+
+
+def _prepare_data(specs: list[RunSpec], progress: bool) -> None:
+    """Generate every dataset the runs need once, here, before workers race to."""
+    from symoden_bench import data
+    needed = sorted({(s.config.task, s.config.n_train, s.config.data_seed) for s in specs})
+    for task, n, seed in needed:
+        data.load(task, n, seed, progress=progress)
+
+
+def run_sweep(preset: Preset, out, *, backend: str = "local", workers: int | None = None,
+              threads: int | None = None, address: str | None = None,
+              progress: bool = True) -> Summary:
+    """Run every run of ``preset`` not yet done in the store ``out``. ``workers`` runs at once
+    (default: one per core, or per GPU with ``device = "cuda"``), each with ``threads`` torch
+    threads (default: cores // workers). Ray: ``address`` of a cluster, else a local one."""
+    t_start = time.perf_counter()
+    out = open_store(out)
+    specs = preset.runs()
+    info = json.loads((out / "store.json").read_text())
+    info["sweeps"].append({"preset": preset.name, "source": preset.source,
+                           "spec": preset.to_dict(), "runs": [s.id for s in specs],
+                           "backend": backend, "started": time.time()})
+    _write_json(out / "store.json", info)
+
+    summary = Summary(total=len(specs))
+    todo = []
+    for s in specs:
+        state = run_state(out / "runs" / s.id)
+        if state is not None and state["status"] in TERMINAL:
+            summary.skipped.append(s.id)
+        else:
+            todo.append(s)
+    cuda = any(s.config.device.startswith("cuda") for s in todo)
+    if workers is None:
+        if cuda:
+            import torch
+            workers = max(1, torch.cuda.device_count())
+        else:
+            workers = cores()
+    workers = max(1, min(workers, len(todo) or 1))
+    threads = threads or max(1, cores() // workers)
+    say = print if progress else (lambda *a, **k: None)
+    say(f"{preset.name}: {len(specs)} runs, {len(summary.skipped)} already done, {len(todo)} to "
+        f"run on {backend} ({workers} at a time, {threads} thread(s) each); store {out}")
+    if todo:
+        _prepare_data(todo, progress)
+        runner = _run_ray if backend == "ray" else _run_local
+        runner(todo, out, workers, threads, address, summary, progress)
+    summary.wall_s = time.perf_counter() - t_start
+    return summary
+
+
+def _record(summary: Summary, spec_id: str, result: dict, bar) -> None:
+    getattr(summary, result["status"]).append(spec_id)
+    if bar is not None:
+        bar.update(1)
+        bar.set_postfix_str(f"{result['status']}: {spec_id}")
+    if result["status"] != "finished":
+        print(f"  {result['status']}: {spec_id}: {result.get('reason', '')}", file=sys.stderr)
+
+
+def _bar(n: int, progress: bool):
+    if not progress:
+        return None
+    from tqdm.auto import tqdm
+    return tqdm(total=n, desc="runs", unit="run")
+
+
+def _run_local(todo, out, workers, threads, address, summary, progress) -> None:
+    bar = _bar(len(todo), progress)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                               initializer=_worker_init)
+    pending = {pool.submit(execute, s.to_dict(), str(out / "runs" / s.id), threads): s.id
+               for s in todo}
+    try:
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                spec_id = pending.pop(fut)
+                try:
+                    _record(summary, spec_id, fut.result(), bar)
+                except BrokenProcessPool:
+                    summary.unfinished.append(spec_id)
+    except KeyboardInterrupt:
+        summary.unfinished.extend(pending.values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in list(getattr(pool, "_processes", {}).values()):
+            p.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        if bar is not None:
+            bar.close()
+
+
+def _worker_init() -> None:
+    # Ctrl-C goes to the whole process group: the parent handles it and stops the workers, so
+    # they do not each print a traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_ray(todo, out, workers, threads, address, summary, progress) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("the Ray backend needs Ray: pip install 'symoden-bench[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        kwargs = {"address": address} if address else {"num_cpus": workers * threads}
+        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+    remote = ray.remote(num_cpus=threads)(execute)
+    bar = _bar(len(todo), progress)
+    pending = {remote.remote(s.to_dict(), str((out / "runs" / s.id).resolve()), threads): s.id
+               for s in todo}
+    try:
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                spec_id = pending.pop(ref)
+                try:
+                    _record(summary, spec_id, ray.get(ref), bar)
+                except ray.exceptions.RayError as e:      # a worker died: retried next time
+                    summary.unfinished.append(spec_id)
+                    print(f"  lost: {spec_id}: {e}", file=sys.stderr)
+    except KeyboardInterrupt:
+        summary.unfinished.extend(pending.values())
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        if started:
+            ray.shutdown()

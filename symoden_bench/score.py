@@ -1,0 +1,109 @@
+"""Scoring on the frozen, versioned datasets: a trained run of ours, any torch model ``f(x, u)``,
+or a file of predicted trajectories. Each gives the same scores as our families (the metrics of
+`symoden_bench.metrics`) and can go into a results store beside them.
+
+    >>> from symoden_bench import score
+    >>> m = score.score_model(my_field, "pendulum-embed")        # my_field(x, u) -> dx/dt
+    >>> m = score.score_predictions("preds.npz", "pendulum-embed")
+
+Predictions file (``.npz``): arrays ``train``, ``test`` and ``prediction``, each the predicted
+observations of that split's trajectories, shaped (and ordered) exactly as the dataset's
+``ds.<split>.x``: (controls x initial conditions, points, obs), rows control-major, starting from
+the true first state. Write one with `write_predictions`; `template` gives the shapes, the
+initial states and the controls to predict from.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from symoden_bench import data, metrics, tasks
+
+PREDICTION_SPLITS = metrics.SPLITS
+
+
+class _Field(torch.nn.Module):
+    """A plain callable f(x, u) -> dx/dt as a module (integrated in float64)."""
+
+    def __init__(self, f):
+        super().__init__()
+        self.f = f
+
+    def forward(self, x, u):
+        return self.f(x, u)
+
+
+def score_model(f, task, n_train: int = 64, data_seed: int = 0, solver: str = "rk4") -> dict:
+    """Every metric of a vector field ``f(x, u) -> dx/dt`` (a torch module, or any callable on
+    float64 tensors x (B, obs), u (B, nu)) on the task's dataset, integrated with ``solver``."""
+    task = tasks.get(task) if isinstance(task, str) else task
+    model = f if isinstance(f, torch.nn.Module) else _Field(f)
+    ds = data.load(task, n_train, data_seed)
+    return metrics.evaluate(model, ds, solver=solver)
+
+
+def template(task, n_train: int = 64, data_seed: int = 0) -> dict:
+    """What a predictor needs: per split, the shape of the expected array, the true first states
+    x0 (B, obs) and the controls u (B, nu); and dt."""
+    task = tasks.get(task) if isinstance(task, str) else task
+    ds = data.load(task, n_train, data_seed)
+    return {"task": ds.name, "dt": task.dt,
+            **{name: {"shape": s.x.shape, "x0": s.x[:, 0], "u": s.u}
+               for name, s in ds.splits().items()}}
+
+
+def write_predictions(path, preds: dict) -> Path:
+    """Save ``preds`` (split name -> array) in the predictions format."""
+    path = Path(path)
+    np.savez_compressed(path, **{k: np.asarray(preds[k], dtype=np.float64)
+                                 for k in PREDICTION_SPLITS})
+    return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
+
+
+def read_predictions(path) -> dict:
+    path = Path(path)
+    try:
+        with np.load(path) as f:
+            missing = [k for k in PREDICTION_SPLITS if k not in f.files]
+            if missing:
+                raise ValueError(f"{path}: missing array(s) {', '.join(missing)}; a predictions "
+                                 f"file holds {', '.join(PREDICTION_SPLITS)}")
+            return {k: f[k] for k in PREDICTION_SPLITS}
+    except (OSError, EOFError) as e:
+        raise ValueError(f"{path}: not a readable .npz predictions file ({e})") from None
+
+
+def score_predictions(preds, task, n_train: int = 64, data_seed: int = 0) -> dict:
+    """The scores of predicted trajectories (a dict of arrays or a predictions file): errors of
+    the three splits, MSE(t), energy along a test trajectory, energy drift. (The off-distribution
+    scores need a model to integrate: `score_model`.)"""
+    task = tasks.get(task) if isinstance(task, str) else task
+    if not isinstance(preds, dict):
+        preds = read_predictions(preds)
+    ds = data.load(task, n_train, data_seed)
+    return {"dataset": ds.provenance(), **metrics.prediction_scores(ds, preds)}
+
+
+def score_run(path, solver: str | None = None, figure: bool = True) -> dict:
+    """Evaluate a run folder of ours (written by `symoden_bench.train.train`): metrics.json, and
+    evaluation.png beside it."""
+    from symoden_bench.train import load_run, write_json
+
+    run = load_run(path)
+    c = run.config
+    ds = data.load(c.task, c.n_train, c.data_seed)
+    t0 = time.perf_counter()
+    m = metrics.evaluate(run.model, ds, solver=solver or c.solver)
+    m["run"] = {"model": c.model, "task": c.task, "n_params": run.model.n_params,
+                "epochs": c.epochs, "updates": c.updates, "batch": c.batch,
+                "train_wall_s": run.history["wall_s"][-1],
+                "evaluate_wall_s": time.perf_counter() - t0}
+    write_json(run.path / "metrics.json", m)
+    if figure:
+        from symoden_bench.plots import evaluation_figure
+        evaluation_figure(m, run.path / "evaluation.png", f"{c.model} on {ds.name}")
+    return m

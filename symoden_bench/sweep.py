@@ -1,0 +1,246 @@
+"""Benchmark presets: TOML files that name a sweep (tasks x families x sizes x horizons x seeds)
+and its training settings, and their expansion into runs.
+
+The presets ship in ``symoden_bench/presets/`` (``smoke``, ``quick``, ``paper``, ``sizes``,
+``tau``); a path to any other TOML file of the same shape works too. A preset:
+
+    [sweep]
+    description = "..."
+    tasks = "all"                # or a list of task names
+    models = "all"               # or a list of families; pairs a family cannot model are skipped
+    seeds = [0, 1, 2]
+    n_train = [64]
+    tau = [3]
+    data_seed = 0
+
+    [train]                      # any `TrainConfig` field but task/model/n_train/tau/seed/arch
+    epochs = 1000
+
+    [arch.naive]                 # width overrides of one family
+    hidden = [64, 64]
+
+    [evaluate]
+    enabled = true
+
+Every key and type is checked on load; an error names the file and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:           # Python 3.10
+    import tomli as tomllib
+
+from symoden_bench import models, tasks
+from symoden_bench.train import TrainConfig
+
+PRESET_DIR = Path(__file__).resolve().parent / "presets"
+
+_SWEEP_KEYS = {"description": str, "tasks": (str, list), "models": (str, list), "seeds": list,
+               "n_train": list, "tau": list, "data_seed": int}
+_TRAIN_KEYS = {"epochs": int, "batch": (str, int), "lr": (float, int), "weight_decay": (float, int),
+               "solver": str, "dtype": str, "device": str}
+_EVALUATE_KEYS = {"enabled": bool}
+
+
+class PresetError(ValueError):
+    """A preset (or an override) with an unknown key, a wrong type or an unknown name."""
+
+
+def names() -> tuple[str, ...]:
+    return tuple(sorted(p.stem for p in PRESET_DIR.glob("*.toml")))
+
+
+@dataclass
+class Preset:
+    """A loaded, checked preset. ``source``: the file it came from."""
+
+    name: str
+    source: str
+    description: str
+    tasks: list[str]
+    models: list[str]
+    seeds: list[int]
+    n_train: list[int]
+    tau: list[int]
+    data_seed: int = 0
+    train: dict = field(default_factory=dict)
+    arch: dict = field(default_factory=dict)
+    evaluate: bool = True
+
+    def runs(self) -> list["RunSpec"]:
+        """Every run of the sweep, in a stable order. A family that fits derivatives (HNN) has no
+        time horizon: it runs once per (task, n_train, seed), at the first tau."""
+        out, seen = [], set()
+        for task, model, n, tau, seed in itertools.product(self.tasks, self.models, self.n_train,
+                                                           self.tau, self.seeds):
+            if not models.supports(model, tasks.get(task)):
+                continue
+            if models.get(model).fits == "derivative":
+                tau = self.tau[0]
+            config = TrainConfig(task=task, model=model, n_train=n, tau=tau, seed=seed,
+                                 data_seed=self.data_seed, arch=dict(self.arch.get(model, {})),
+                                 **self.train)
+            spec = RunSpec(config, evaluate=self.evaluate)
+            if spec.id not in seen:
+                seen.add(spec.id)
+                out.append(spec)
+        return out
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class RunSpec:
+    """One run of a sweep: a training config and whether to evaluate it."""
+
+    config: TrainConfig
+    evaluate: bool = True
+
+    @property
+    def id(self) -> str:
+        """Readable and unique: task, family, size, horizon, seed, and a hash of everything else
+        that defines the run (so a changed setting never reuses an old result)."""
+        c = self.config
+        blob = json.dumps({"config": dataclasses.asdict(c), "evaluate": self.evaluate},
+                          sort_keys=True)
+        digest = hashlib.sha256(blob.encode()).hexdigest()[:8]
+        return f"{c.task}.{c.model}.n{c.n_train}.tau{c.tau}.s{c.seed}.{digest}"
+
+    def to_dict(self) -> dict:
+        return {"config": dataclasses.asdict(self.config), "evaluate": self.evaluate}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RunSpec":
+        return cls(TrainConfig(**d["config"]), evaluate=d["evaluate"])
+
+
+def _check_type(where: str, key: str, value, expected) -> None:
+    types = expected if isinstance(expected, tuple) else (expected,)
+    if isinstance(value, bool) and bool not in types:
+        ok = False
+    else:
+        ok = isinstance(value, types)
+    if not ok:
+        names_ = " or ".join(t.__name__ for t in types)
+        raise PresetError(f"{where}: key {key!r} must be {names_}, got {value!r}")
+
+
+def _int_list(where: str, key: str, value, least: int) -> list[int]:
+    if not value or not all(isinstance(v, int) and not isinstance(v, bool) and v >= least
+                            for v in value):
+        raise PresetError(f"{where}: key {key!r} must be a non-empty list of integers >= {least}, "
+                          f"got {value!r}")
+    return list(value)
+
+
+def _names(where: str, key: str, value, known: tuple[str, ...], kind: str) -> list[str]:
+    if value == "all":
+        return list(known)
+    if isinstance(value, str) or not value:
+        raise PresetError(f"{where}: key {key!r} must be \"all\" or a non-empty list of {kind}s")
+    for v in value:
+        if v not in known:
+            raise PresetError(f"{where}: key {key!r}: unknown {kind} {v!r}; known: "
+                              f"{', '.join(known)}")
+    return list(value)
+
+
+def from_dict(raw: dict, name: str, source: str) -> Preset:
+    """A checked `Preset` from the parsed TOML ``raw`` (errors name ``source`` and the key)."""
+    unknown = set(raw) - {"sweep", "train", "arch", "evaluate"}
+    if unknown:
+        raise PresetError(f"{source}: unknown section(s) {', '.join(sorted(unknown))}; a preset "
+                          f"has [sweep], [train], [arch.FAMILY], [evaluate]")
+    sections = {"sweep": _SWEEP_KEYS, "train": _TRAIN_KEYS, "evaluate": _EVALUATE_KEYS}
+    for section, keys in sections.items():
+        body = raw.get(section, {})
+        if not isinstance(body, dict):
+            raise PresetError(f"{source}: [{section}] must be a table")
+        for key, value in body.items():
+            if key not in keys:
+                raise PresetError(f"{source}: unknown key {section}.{key}; known keys of "
+                                  f"[{section}]: {', '.join(keys)}")
+            _check_type(source, f"{section}.{key}", value, keys[key])
+    sw = raw.get("sweep", {})
+    for key in ("tasks", "models", "seeds", "n_train", "tau"):
+        if key not in sw:
+            raise PresetError(f"{source}: missing key sweep.{key}")
+    arch = raw.get("arch", {})
+    for family, widths in arch.items():
+        if family not in models.names():
+            raise PresetError(f"{source}: [arch.{family}]: unknown family; known: "
+                              f"{', '.join(models.names())}")
+        if not isinstance(widths, dict):
+            raise PresetError(f"{source}: [arch.{family}] must be a table of widths")
+        for key, value in widths.items():
+            if key == "eps":
+                _check_type(source, f"arch.{family}.{key}", value, (float, int))
+            else:
+                _int_list(source, f"arch.{family}.{key}", value, 1)
+    preset = Preset(
+        name=name, source=source, description=sw.get("description", ""),
+        tasks=_names(source, "sweep.tasks", sw["tasks"], tasks.names(), "task"),
+        models=_names(source, "sweep.models", sw["models"], models.names(), "family"),
+        seeds=_int_list(source, "sweep.seeds", sw["seeds"], 0),
+        n_train=_int_list(source, "sweep.n_train", sw["n_train"], 1),
+        tau=_int_list(source, "sweep.tau", sw["tau"], 1),
+        data_seed=sw.get("data_seed", 0), train=dict(raw.get("train", {})), arch=arch,
+        evaluate=raw.get("evaluate", {}).get("enabled", True))
+    specs = preset.runs()
+    if not specs:
+        raise PresetError(f"{source}: the sweep has no runs (no family supports its tasks)")
+    for spec in specs:                       # a bad value (lr = 2, tau = 30, ...) fails now
+        try:
+            spec.config.resolved()
+        except (ValueError, KeyError) as e:
+            raise PresetError(f"{source}: {e.args[0] if e.args else e}") from None
+    return preset
+
+
+def load(name_or_path: str, overrides: list[str] | tuple = ()) -> Preset:
+    """A preset by name (``quick``) or path (``my.toml``), with ``overrides`` ("train.epochs=200",
+    "sweep.seeds=[0, 1]"; values in TOML syntax, bare words as strings) applied before checking."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        path = PRESET_DIR / f"{name_or_path}.toml"
+        if not path.exists():
+            raise PresetError(f"unknown preset {name_or_path!r}; presets: {', '.join(names())} "
+                              f"(or a path to a .toml file)")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise PresetError(f"{path}: cannot read ({e.strerror})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise PresetError(f"{path}: not valid TOML: {e}") from None
+    for item in overrides:
+        _apply(raw, item, str(path))
+    return from_dict(raw, path.stem, str(path))
+
+
+def _apply(raw: dict, item: str, source: str) -> None:
+    if "=" not in item:
+        raise PresetError(f"override {item!r}: expected SECTION.KEY=VALUE, e.g. train.epochs=200")
+    key, text = (s.strip() for s in item.split("=", 1))
+    parts = key.split(".")
+    if len(parts) < 2 or not all(parts):
+        raise PresetError(f"override {item!r}: the key must be SECTION.KEY (e.g. train.epochs)")
+    try:
+        value = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text                         # a bare word: a string (batch=full, device=cuda)
+    node = raw
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise PresetError(f"override {item!r}: {p} is not a section of {source}")
+    node[parts[-1]] = value
