@@ -65,16 +65,20 @@ def write_predictions(path, preds: dict) -> Path:
 
 
 def read_predictions(path) -> dict:
+    """The arrays of a predictions file, checked for the three splits."""
     path = Path(path)
     try:
-        with np.load(path) as f:
-            missing = [k for k in PREDICTION_SPLITS if k not in f.files]
-            if missing:
-                raise ValueError(f"{path}: missing array(s) {', '.join(missing)}; a predictions "
-                                 f"file holds {', '.join(PREDICTION_SPLITS)}")
-            return {k: f[k] for k in PREDICTION_SPLITS}
-    except (OSError, EOFError) as e:
+        f = np.load(path)
+    except (OSError, EOFError, ValueError) as e:
         raise ValueError(f"{path}: not a readable .npz predictions file ({e})") from None
+    if not isinstance(f, np.lib.npyio.NpzFile):
+        raise ValueError(f"{path}: not a readable .npz predictions file (a single array)")
+    with f:
+        missing = [k for k in PREDICTION_SPLITS if k not in f.files]
+        if missing:
+            raise ValueError(f"{path}: missing array(s) {', '.join(missing)}; a predictions "
+                             f"file holds {', '.join(PREDICTION_SPLITS)}")
+        return {k: f[k] for k in PREDICTION_SPLITS}
 
 
 def score_predictions(preds, task, n_train: int = 64, data_seed: int = 0) -> dict:

@@ -24,6 +24,8 @@ def test_wheel_carries_packages_models_and_script(wheel):
     for xml in ("pendulum", "cartpole", "acrobot", "cartpole-fa", "acrobot-fa", "scene"):
         assert f"symoden_bench/mjcf/{xml}.xml" in names
     assert "baselines/__init__.py" in names and "symoden_bench/systems/base.py" in names
+    for preset in ("smoke", "quick", "paper", "sizes", "tau"):
+        assert f"symoden_bench/presets/{preset}.toml" in names
     entry = next(n for n in names if n.endswith("entry_points.txt"))
     assert "symoden-bench = symoden_bench.cli:main" in zipfile.ZipFile(wheel).read(entry).decode()
 
@@ -32,6 +34,7 @@ def test_installed_wheel_loads_every_model_from_inside_the_package(wheel, tmp_pa
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)
     code = ("import symoden_bench.systems as S; print(S.mjcf_dir());"
+            "from symoden_bench import sweep; assert sweep.load('paper').runs();"
             "[S.load(n).simulate([[0.1] * S.load(n).nq], [[0.0] * S.load(n).nq], "
             "[[1.0] * S.load(n).nu], 2) for n in S.names()]")
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,

@@ -1,0 +1,76 @@
+"""The report: the appendix table beside the paper's numbers (marked where ours is worse), the
+tau table, figures that exist and are inlined in a self-contained HTML page that a headless
+browser opens without errors, every number in CSV and JSON, unfinished runs never scored."""
+
+import csv
+import json
+import re
+import shutil
+import subprocess
+
+import pytest
+
+from symoden_bench import report, runner, sweep
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    out = tmp_path_factory.mktemp("store")
+    preset = sweep.load("smoke", ['sweep.tasks=["pendulum-qp", "pendulum-embed"]',
+                                  'sweep.models=["symoden", "naive", "hnn"]'])
+    runner.run_sweep(preset, out, workers=2, threads=1, progress=False)
+    tau = sweep.load("smoke", ['sweep.tasks=["pendulum-embed"]', 'sweep.models=["symoden"]',
+                               "sweep.tau=[1, 3]"])
+    runner.run_sweep(tau, out, workers=2, threads=1, progress=False)
+    (out / "runs" / "pendulum-embed.naive.half-written").mkdir()     # as an interrupted run
+    return out
+
+
+def test_report_tables_and_files(store):
+    out = report.write(store)
+    md = (out / "report.md").read_text()
+    assert "paper 0.052 +- 0.241" in md            # task 2 SymODEN test, the paper's cell
+    assert "(worse)" in md                          # 2 epochs of tiny nets: worse than the paper
+    assert "## Time horizon" in md and "0.579" in md and "0.098" in md
+    for name in re.findall(r"\(figures/([^)]+\.png)\)", md):
+        assert (out / "figures" / name).stat().st_size > 5000
+    assert (out / "figures" / "pendulum-embed-learned.png").exists()
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == len(list((store / "runs").iterdir()))
+    half = [r for r in rows if r["id"] == "pendulum-embed.naive.half-written"]
+    assert half[0]["status"] == "unfinished" and half[0]["test_mean"] == ""
+    data = json.loads((out / "results.json").read_text())
+    finished = [r for r in data["runs"] if r["status"] == "finished"]
+    assert all(r["test_mean"] > 0 for r in finished)
+    assert data["provenance"]["dependencies"]["mujoco"]
+
+
+def test_html_is_self_contained(store):
+    page = (report.write(store) / "report.html").read_text()
+    srcs = re.findall(r'src="([^"]*)"', page)
+    assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert len(srcs) == len(list((store / "report" / "figures").glob("*.png")))
+    assert "class=worse" in page
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+_PROBE = """<script>window.__errors=[];window.addEventListener('error',e=>window.__errors.push(
+String(e.message||e.target&&e.target.src)),true);window.addEventListener('load',()=>{const im=
+[...document.images];document.title='images='+im.length+' broken='+im.filter(i=>!i.complete||
+i.naturalWidth===0).length+' errors='+window.__errors.length;});</script>"""
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (apt-get install chromium)")
+def test_report_opens_in_headless_chromium(store, tmp_path):
+    page = (report.write(store) / "report.html").read_text()
+    probe = tmp_path / "probe.html"
+    probe.write_text(page.replace("<head>", "<head>" + _PROBE, 1))
+    dom = subprocess.run(
+        [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+         "--no-first-run", "--disable-background-networking", "--disable-component-update",
+         "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=5000",
+         "--dump-dom", probe.as_uri()], capture_output=True, text=True, timeout=120).stdout
+    title = re.search(r"<title>(.*?)</title>", dom).group(1)
+    n = len(list((store / "report" / "figures").glob("*.png")))
+    assert title == f"images={n} broken=0 errors=0", title

@@ -1,0 +1,157 @@
+"""The benchmark runner: presets checked before any work, the smoke preset end to end through
+both backends (a real local Ray) with identical stores, a sweep killed midway resumed with no run
+lost or run twice, failures recorded and reported, incompatible stores refused."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from symoden_bench import report, runner, sweep
+from symoden_bench.train import TrainConfig
+
+SMALL = ["sweep.tasks=[\"pendulum-qp\", \"pendulum-embed\"]"]
+
+
+def _results(store: Path) -> dict:
+    return {d.name: json.loads((d / "result.json").read_text())
+            for d in (store / "runs").iterdir() if (d / "result.json").exists()}
+
+
+def test_presets_load_and_expand():
+    for name in sweep.names():
+        assert sweep.load(name).runs()
+    paper = sweep.load("paper").runs()
+    # tasks 1-4 x the paper's families (no geometric on task 1) x 3 seeds = 15 x 3
+    assert len(paper) == 45
+    assert all(r.config.epochs == 1000 and r.config.n_train == 64 and r.config.tau == 3
+               for r in paper)
+    assert len({r.id for r in paper}) == 45
+    tau = sweep.load("tau").runs()
+    assert [r.config.tau for r in tau] == [1, 2, 3, 4, 5]
+    # HNN fits derivatives: no horizon, so one run however many taus the sweep lists
+    hnn = sweep.load("smoke", ["sweep.tau=[1, 2, 3]", "sweep.models=[\"hnn\"]"]).runs()
+    assert len(hnn) == 1
+
+
+def test_overrides_change_the_run_ids():
+    a = sweep.load("smoke").runs()[0]
+    b = sweep.load("smoke", ["train.epochs=3"]).runs()[0]
+    assert a.config.epochs == 2 and b.config.epochs == 3 and a.id != b.id
+
+
+@pytest.mark.parametrize("body, needle", [
+    ("[sweep]\ntasks='all'\nmodels='all'\nseeds=[0]\nn_train=[4]\ntau=[3]\n[train]\nepoch=3\n",
+     "unknown key train.epoch"),
+    ("[sweep]\ntasks='all'\nmodels='all'\nseeds=[0]\nn_train=[4]\ntau=[3]\n[train]\nepochs='3'\n",
+     "key 'train.epochs' must be int"),
+    ("[sweep]\ntasks=['pendulum']\nmodels='all'\nseeds=[0]\nn_train=[4]\ntau=[3]\n",
+     "unknown task 'pendulum'"),
+    ("[sweep]\ntasks='all'\nmodels=['symoden', 'lstm']\nseeds=[0]\nn_train=[4]\ntau=[3]\n",
+     "unknown family 'lstm'"),
+    ("[sweep]\ntasks='all'\nmodels='all'\nseeds=[0]\nn_train=[4]\n", "missing key sweep.tau"),
+    ("[sweep]\ntasks='all'\nmodels='all'\nseeds=[-1]\nn_train=[4]\ntau=[3]\n", "sweep.seeds"),
+    ("[sweep]\ntasks='all'\nmodels='all'\nseeds=[0]\nn_train=[4]\ntau=[30]\n", "tau = 30"),
+    ("[sweeps]\n", "unknown section(s) sweeps"),
+    ("[sweep\n", "not valid TOML"),
+])
+def test_bad_presets_name_the_file_and_key(tmp_path, body, needle):
+    path = tmp_path / "mine.toml"
+    path.write_text(body)
+    with pytest.raises(sweep.PresetError) as e:
+        sweep.load(str(path))
+    assert needle in str(e.value) and str(path) in str(e.value)
+
+
+def test_unknown_preset_lists_the_known_ones():
+    with pytest.raises(sweep.PresetError, match="quick"):
+        sweep.load("quik")
+
+
+def test_smoke_preset_through_both_backends_gives_the_same_store(tmp_path):
+    pytest.importorskip("ray")
+    preset = sweep.load("smoke", SMALL)
+    stores = {}
+    for backend in ("local", "ray"):
+        out = tmp_path / backend
+        s = runner.run_sweep(preset, out, backend=backend, workers=2, threads=1, progress=False)
+        assert s.complete and len(s.finished) == s.total == len(preset.runs())
+        stores[backend] = out
+    ids = sorted(_results(stores["local"]))
+    assert ids == sorted(_results(stores["ray"])) and len(ids) == len(preset.runs())
+    for run_id in ids:
+        a, b = (json.loads((stores[k] / "runs" / run_id / "metrics.json").read_text())
+                for k in ("local", "ray"))
+        for split in ("train", "test", "prediction"):     # same seeds, same threads: same numbers
+            assert a[split]["mean"] == b[split]["mean"], (run_id, split)
+        prov = json.loads((stores["ray"] / "runs" / run_id / "provenance.json").read_text())
+        assert prov["machine"]["torch_threads"] == 1
+        assert prov["dependencies"]["torch"] and prov["code"]["symoden_bench"]
+        cfg = json.loads((stores["ray"] / "runs" / run_id / "config.json").read_text())
+        assert cfg["dataset"]["sha256"] and cfg["dataset"]["dataset"].endswith("-v1")
+
+
+def test_a_killed_sweep_resumes_without_losing_or_repeating_runs(tmp_path):
+    out = tmp_path / "store"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "symoden_bench", "run", "smoke", "--out", str(out),
+           "--workers", "1", "--threads", "1", "--no-report", "--quiet", "--set", SMALL[0]]
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    total = len(sweep.load("smoke", SMALL).runs())
+    deadline = time.time() + 240
+    try:
+        while time.time() < deadline and len(_results(out) if (out / "runs").exists() else {}) < 2:
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)             # the whole sweep, workers included
+        proc.wait()
+    before = _results(out)
+    assert 2 <= len(before) < total, "the sweep should have been stopped midway"
+    summary = runner.run_sweep(sweep.load("smoke", SMALL), out, workers=1, threads=1,
+                               progress=False)
+    after = _results(out)
+    assert set(after) == {s.id for s in sweep.load("smoke", SMALL).runs()}   # none lost
+    assert set(summary.skipped) == set(before)                                # none rerun
+    assert all(after[k]["started"] == before[k]["started"] for k in before)
+    assert all(r["status"] == "finished" for r in after.values())
+    records = report.collect(out)
+    assert len(records) == total and {r["status"] for r in records} == {"finished"}
+
+
+def test_a_failed_run_is_recorded_and_the_sweep_goes_on(tmp_path):
+    good = sweep.load("smoke", SMALL + ["sweep.models=[\"naive\"]"])
+    good.arch = {"naive": {"hidden": [8]}, "symoden": {"L": [8], "V": [8], "g": [8],
+                                                        "bogus": [1]}}
+    good.models = ["naive", "symoden"]                 # symoden's arch fails inside the run
+    s = runner.run_sweep(good, tmp_path / "s", workers=1, threads=1, progress=False)
+    assert len(s.failed) == 2 and len(s.finished) == 2
+    run_dir = tmp_path / "s" / "runs" / s.failed[0]
+    assert "bogus" in (run_dir / "traceback.txt").read_text()
+    assert json.loads((run_dir / "result.json").read_text())["status"] == "failed"
+    path = report.write(tmp_path / "s")
+    text = (path / "report.md").read_text()
+    assert text.count("| failed |") == 2 and "bogus" in text
+
+
+def test_a_store_of_another_format_is_refused(tmp_path):
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "store.json").write_text(json.dumps({"format": 99, "version": "9"}))
+    with pytest.raises(runner.StoreError, match=r"store\.json: key 'format' is 99"):
+        runner.run_sweep(sweep.load("smoke"), tmp_path / "old", progress=False)
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(runner.StoreError, match="not a symoden-bench results folder"):
+        runner.open_store(tmp_path / "other")
+    assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
+
+
+def test_run_spec_round_trips():
+    spec = sweep.RunSpec(TrainConfig(task="cartpole", model="geometric", epochs=7))
+    again = sweep.RunSpec.from_dict(json.loads(json.dumps(spec.to_dict())))
+    assert again.id == spec.id and again.config == spec.config
