@@ -66,7 +66,8 @@ def _train(args) -> int:
     from symoden_bench.train import Diverged, TrainConfig, train
 
     config = TrainConfig(task=args.task, model=args.model, n_train=args.n_train, seed=args.seed,
-                         tau=args.tau, epochs=args.epochs, batch=args.batch, lr=args.lr,
+                         tau=args.tau, epochs=args.epochs, batch=args.batch,
+                         schedule=args.schedule, lr=args.lr,
                          weight_decay=args.weight_decay, solver=args.solver,
                          dtype="float64" if args.float64 else "float32", device=args.device)
     try:
@@ -269,6 +270,88 @@ def _score(args) -> int:
     return 0
 
 
+_BENCH_FILES = {"training": "test_bench_training.py", "convergence": "test_bench_convergence.py",
+                "models": "test_bench_models.py",
+                "simulate": "test_bench_simulate.py", "control": "test_bench_control.py"}
+
+
+def _bench_table(results: dict) -> str:
+    """A readable table of a pytest-benchmark JSON: time per call, the ratio to the fastest of
+    its group, GFLOP/s where the benchmark counted its FLOPs, and peak memory."""
+    rows, by_group = [], {}
+    for b in results["benchmarks"]:
+        by_group.setdefault(b["group"] or "", []).append(b)
+    matmul32 = max((b["extra_info"]["flops"] / b["stats"]["mean"] for b in results["benchmarks"]
+                    if b["name"].startswith("test_matmul") and "float32" in b["name"]),
+                   default=None)
+    lines = []
+    for group, bs in by_group.items():
+        lines.append(f"\n{group}")
+        best = min(b["stats"]["mean"] for b in bs)
+        for b in sorted(bs, key=lambda b: b["stats"]["mean"]):
+            mean, info = b["stats"]["mean"], b.get("extra_info", {})
+            extra = []
+            if "flops" in info:
+                gf = info["flops"] / mean / 1e9
+                extra.append(f"{gf:7.1f} GFLOP/s")
+                if matmul32 and not b["name"].startswith("test_matmul"):
+                    extra.append(f"{100 * gf * 1e9 / matmul32:4.0f}% of float32 matmul")
+            if "window_steps" in info:
+                extra.append(f"{info['window_steps'] / mean:9.0f} window-steps/s")
+            if "peak_rss_MiB" in info:
+                extra.append(f"peak {info['peak_rss_MiB']:.0f} MiB")
+            name = b["name"].replace("test_", "", 1)
+            lines.append(f"  {name:<58} {mean * 1e3:10.2f} ms  x{mean / best:5.2f}  "
+                         + "  ".join(extra))
+    if matmul32:
+        lines.append(f"\nbest float32 matmul here: {matmul32 / 1e9:.0f} GFLOP/s")
+    return "\n".join(lines)
+
+
+def _bench(args) -> int:
+    import json
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    bench_dir = root / "tests" / "benchmarks"
+    if not bench_dir.is_dir():
+        print("error: 'bench' needs the source checkout: the benchmark files live in "
+              "tests/benchmarks/ of the repository (pip install -e .)", file=sys.stderr)
+        return 2
+    chosen = args.only or [k for k in _BENCH_FILES if k != "convergence"]
+    files = [str(bench_dir / _BENCH_FILES[k]) for k in chosen]
+    storage = Path(args.storage or root / "docs" / "benchmarks").resolve()
+    with tempfile.TemporaryDirectory() as tmp:
+        out_json = Path(tmp) / "bench.json"
+        cmd = [sys.executable, "-m", "pytest", *files, "-q", "-p", "no:cacheprovider",
+               "--benchmark-enable", "--benchmark-only", f"--benchmark-json={out_json}",
+               f"--benchmark-storage=file://{storage}", "--benchmark-columns=mean,stddev,rounds"]
+        if args.save:
+            cmd.append(f"--benchmark-save={args.save}")
+        if args.compare is not None:
+            cmd.append("--benchmark-compare" + (f"={args.compare}" if args.compare else ""))
+            if args.fail_on:
+                cmd.append(f"--benchmark-compare-fail={args.fail_on}")
+        if args.k:
+            cmd += ["-k", args.k]
+        if "convergence" in chosen:                  # slow-marked: hours on a CPU
+            cmd += ["-m", "slow or not slow"]
+        try:
+            import pygal  # noqa: F401
+            cmd.append(f"--benchmark-histogram={storage / 'histogram'}")
+        except ImportError:
+            pass
+        rc = subprocess.run(cmd, cwd=root).returncode
+        if out_json.exists():
+            print(_bench_table(json.loads(out_json.read_text())))
+    if args.save:
+        print(f"\nsaved under {storage}; compare a later run with "
+              f"'symoden-bench bench --compare --fail-on mean:10%'")
+    return rc
+
+
 def _batch(text: str):
     if text in ("group", "full"):
         return text
@@ -337,6 +420,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--batch", default="group", type=_batch,
                    help="'group' (one update per control group, the paper's; default), 'full', "
                         "or a minibatch size")
+    t.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
+                   help="learning-rate schedule: constant (the paper's; default) or cosine "
+                        "(decay to lr/100 over the run)")
     t.add_argument("--lr", type=float, help="Adam learning rate (default: the paper's per task)")
     t.add_argument("--weight-decay", type=float, help="weight decay (default: the paper's)")
     t.add_argument("--solver", default="rk4", help="ODE method: rk4 (classic, default), dopri5, ...")
@@ -424,6 +510,27 @@ def _parser() -> argparse.ArgumentParser:
     sc.add_argument("--data-seed", type=_count(0), default=0)
     sc.add_argument("--results", metavar="DIR", help="add the scores to this results store")
     sc.set_defaults(func=_score)
+
+    b = sub.add_parser(
+        "bench", help="speed benchmarks (pytest-benchmark), printed as a readable table",
+        description="Run the pytest-benchmark files of tests/benchmarks/: training updates of "
+                    "the fast path against the reference method (the paper's public code's way), "
+                    "matrix-multiply FLOP/s of this machine, model evaluations, ground-truth "
+                    "generation, rendering and control. Results are saved the pytest-benchmark "
+                    "way (--save), and a later run can be compared with a saved one (--compare), "
+                    "failing on a regression threshold (--fail-on).")
+    b.add_argument("--only", action="append", choices=list(_BENCH_FILES),
+                   help="one group of benchmarks (repeatable; default: all but convergence, "
+                        "the time to the paper's error, which takes an hour or more on a CPU)")
+    b.add_argument("-k", metavar="EXPR", help="pytest -k expression to select benchmarks")
+    b.add_argument("--save", metavar="NAME", help="save the results as NAME")
+    b.add_argument("--compare", nargs="?", const="", metavar="NUM",
+                   help="compare with the latest saved run (or run NUM)")
+    b.add_argument("--fail-on", metavar="EXPR",
+                   help="with --compare, fail on a regression, e.g. mean:10%%")
+    b.add_argument("--storage", metavar="DIR", help="where saved runs live (default: "
+                                                    "docs/benchmarks of the checkout)")
+    b.set_defaults(func=_bench)
 
     r = sub.add_parser("render", help="video of a ground-truth test trajectory (+ a model's ghost)",
                        description="Render a test trajectory of a task from MuJoCo off-screen, "

@@ -46,8 +46,8 @@ PRESET_DIR = Path(__file__).resolve().parent / "presets"
 
 _SWEEP_KEYS = {"description": str, "tasks": (str, list), "models": (str, list), "seeds": list,
                "n_train": list, "tau": list, "data_seed": int}
-_TRAIN_KEYS = {"epochs": int, "batch": (str, int), "lr": (float, int), "weight_decay": (float, int),
-               "solver": str, "dtype": str, "device": str}
+_TRAIN_KEYS = {"epochs": int, "batch": (str, int), "schedule": str, "lr": (float, int),
+               "weight_decay": (float, int), "solver": str, "dtype": str, "device": str}
 _EVALUATE_KEYS = {"enabled": bool}
 
 
@@ -109,10 +109,14 @@ class RunSpec:
     @property
     def id(self) -> str:
         """Readable and unique: task, family, size, horizon, seed, and a hash of everything else
-        that defines the run (so a changed setting never reuses an old result)."""
+        that defines the run (so a changed setting never reuses an old result). Settings at
+        their defaults are left out of the hash, so that a setting added in a later version
+        leaves the ids of earlier runs as they were."""
         c = self.config
-        blob = json.dumps({"config": dataclasses.asdict(c), "evaluate": self.evaluate},
-                          sort_keys=True)
+        defaults = dataclasses.asdict(TrainConfig())
+        changed = {k: v for k, v in dataclasses.asdict(c).items()
+                   if k in ("task", "model") or v != defaults.get(k)}
+        blob = json.dumps({"config": changed, "evaluate": self.evaluate}, sort_keys=True)
         digest = hashlib.sha256(blob.encode()).hexdigest()[:8]
         return f"{c.task}.{c.model}.n{c.n_train}.tau{c.tau}.s{c.seed}.{digest}"
 

@@ -31,6 +31,7 @@ from symoden_bench import data, models, tasks
 from symoden_bench.solvers import FIXED_STEP, odeint
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
+SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -39,7 +40,8 @@ class TrainConfig:
 
     lr, weight_decay: None takes the paper's per-task value (lr 1e-3 on tasks 1, 2 and 1e-4 on
     3-6; weight decay 1e-4, 5e-5 on the acrobots). batch: ``"group"``, ``"full"`` or a size.
-    arch: overrides of the family's preset widths, e.g. ``{"V": [64, 64]}``.
+    schedule: ``"constant"`` (the paper's) or ``"cosine"`` (lr decays to lr / 100 over the run,
+    by update). arch: overrides of the family's preset widths, e.g. ``{"V": [64, 64]}``.
     """
 
     task: str = "pendulum-embed"
@@ -50,6 +52,7 @@ class TrainConfig:
     tau: int = 3
     epochs: int = 1000
     batch: str | int = "group"
+    schedule: str = "constant"
     lr: float | None = None
     weight_decay: float | None = None
     solver: str = "rk4"
@@ -83,6 +86,8 @@ class TrainConfig:
             problems.append(f"weight_decay must be in [0, 1), got {c.weight_decay!r}")
         if c.batch not in ("group", "full") and not (isinstance(c.batch, int) and c.batch >= 1):
             problems.append(f"batch must be 'group', 'full' or a positive size, got {c.batch!r}")
+        if c.schedule not in SCHEDULES:
+            problems.append(f"schedule must be one of {', '.join(SCHEDULES)}, got {c.schedule!r}")
         if c.dtype not in _DTYPES:
             problems.append(f"dtype must be one of {', '.join(_DTYPES)}, got {c.dtype!r}")
         if c.solver not in FIXED_STEP and c.solver not in ("dopri5", "bosh3", "adaptive_heun",
@@ -183,12 +188,14 @@ def loss_fn(model, x0, target, u, dt, solver, fits):
 
 
 def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
-          save_every: int = 10) -> Run:
+          save_every: int = 10, on_epoch=None) -> Run:
     """Train one model and store the run in ``out_dir``: config.json, history.json, model.pt,
     status.json (``finished`` or ``diverged`` with the epoch and last finite loss). Every
     ``save_every`` epochs the history and a partial ``checkpoint.pt`` are written (atomically),
     so a long run shows its progress; ``model.pt`` appears only when the run finished. Raises
-    `Diverged` after recording a diverged run."""
+    `Diverged` after recording a diverged run. ``on_epoch(epoch, model, history)``, if given, is
+    called after every epoch; a true return value ends the run there (``stopped_early`` in its
+    status)."""
     c = config.resolved()
     task = tasks.get(c.task)
     if dataset is not None and (dataset.task.name, dataset.n_train, dataset.seed) != (
@@ -206,6 +213,10 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
     x0, target, u, group = (torch.as_tensor(a, device=device) for a in training_batches(c, ds))
     x0, target, u = (a.to(dtype) for a in (x0, target, u))
     opt = torch.optim.Adam(model.parameters(), lr=c.lr, weight_decay=c.weight_decay)
+    sched = None
+    if c.schedule == "cosine":
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=c.updates,
+                                                           eta_min=c.lr / 100)
     gen = torch.Generator().manual_seed(c.seed)
     meta = {"config": dataclasses.asdict(c), "updates": c.updates,
             "updates_per_epoch": c.updates_per_epoch(), "n_params": model.n_params,
@@ -214,14 +225,14 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
             "platform": platform.platform()}
     write_json(out / "config.json", meta)
     write_json(out / "status.json", {"status": "running"})
-    history = {"epoch": [], "loss": [], "wall_s": []}
+    history = {"epoch": [], "loss": [], "wall_s": [], "lr": []}
     groups = torch.unique(group)
     t_start = time.perf_counter()
     bar = None
     if progress:
         from tqdm.auto import tqdm
         bar = tqdm(total=c.epochs, desc=f"{c.model} on {task.id}", unit="epoch")
-    status = "finished"
+    status, stopped = "finished", None
     try:
         for epoch in range(1, c.epochs + 1):
             if c.batch == "group" and fits == "trajectory":
@@ -248,13 +259,19 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
+                if sched is not None:
+                    sched.step()
                 losses.append(value)
             history["epoch"].append(epoch)
             history["loss"].append(float(np.mean(losses)))
             history["wall_s"].append(time.perf_counter() - t_start)
+            history["lr"].append(opt.param_groups[0]["lr"])      # after the epoch's updates
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(loss=f"{history['loss'][-1]:.3g}")
+            if on_epoch is not None and on_epoch(epoch, model, history):
+                stopped = epoch
+                break
             if epoch % save_every == 0 and epoch < c.epochs:    # results as they go
                 write_json(out / "history.json", history)
                 _save_model(model, out / "checkpoint.pt")          # partial: not model.pt
@@ -266,7 +283,8 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
     (out / "checkpoint.pt").unlink(missing_ok=True)
     write_json(out / "status.json", {"status": status, "epochs": c.epochs, "updates": c.updates,
                                      "wall_s": history["wall_s"][-1],
-                                     "final_loss": history["loss"][-1]})
+                                     "final_loss": history["loss"][-1],
+                                     "stopped_early": stopped})
     return Run(path=out, config=c, model=model, history=history, status=status)
 
 

@@ -1,6 +1,7 @@
 """Training and evaluation: learning measurably happens for every family, the metrics are zero
 for the true model, runs are stored whole, bad configs fail before work, divergence stops."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -144,3 +145,26 @@ def test_divergence_stops_and_is_recorded(tmp_path, monkeypatch):
     assert not (tmp_path / "model.pt").exists()
     with pytest.raises(ValueError, match="no finished model"):
         load_run(tmp_path)
+
+
+def test_cosine_schedule_and_early_stop(tmp_path):
+    """The cosine schedule ends at lr / 100 after the run's updates; on_epoch can end a run early,
+    and the run is then stored whole, saying where it stopped."""
+    config = TrainConfig(task="pendulum-embed", model="symoden", n_train=4, epochs=3,
+                         schedule="cosine", lr=1e-3, arch=SMALL["symoden"])
+    seen = []
+    run = train(config, tmp_path / "a", progress=False,
+                on_epoch=lambda e, m, h: seen.append(e) and False)
+    assert seen == [1, 2, 3] and run.history["epoch"] == [1, 2, 3]
+    lr = run.history["lr"]              # after each epoch of 5 updates, of 15 in all
+    assert lr[0] == pytest.approx(1e-5 + (1e-3 - 1e-5) * (1 + np.cos(np.pi * 5 / 15)) / 2)
+    assert lr[-1] == pytest.approx(1e-5) and lr[0] > lr[1] > lr[2]
+    const = train(dataclasses.replace(config, schedule="constant"), tmp_path / "c",
+                  progress=False)
+    assert const.history["lr"] == [1e-3] * 3
+    stop = train(config, tmp_path / "b", progress=False, on_epoch=lambda e, m, h: e == 2)
+    status = json.loads((tmp_path / "b" / "status.json").read_text())
+    assert stop.history["epoch"] == [1, 2] and status["stopped_early"] == 2
+    assert (tmp_path / "b" / "model.pt").exists()
+    with pytest.raises(ValueError, match="schedule must be one of"):
+        TrainConfig(task="pendulum-embed", schedule="linear").resolved()

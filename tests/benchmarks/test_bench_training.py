@@ -5,7 +5,11 @@ table's parentheses give each row's time relative to the fastest of its group.
 
     pytest tests/benchmarks/test_bench_training.py --benchmark-enable --benchmark-only
 
-``extra_info``: window-steps per update (windows x tau), the loss, the peak resident memory.
+``extra_info``: window-steps per update (windows x tau), the loss, the peak resident memory, and
+the FLOPs of one update (counted by torch's FlopCounterMode on the fast path; the reference
+computes the same function with more work, so the same count gives its useful FLOP/s). The
+matrix-multiply benchmarks measure what this machine's BLAS reaches at the layers' shapes, in
+float32 and bfloat16, in the same run: the distance of a training step to the hardware.
 
 The equivalence test (fast path and reference give the same loss and gradient for the same
 weights and data, float64) runs in the default test suite.
@@ -15,6 +19,7 @@ import resource
 
 import pytest
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from symoden_bench import data, models, tasks
 from symoden_bench.train import TrainConfig, loss_fn, training_batches
@@ -81,5 +86,33 @@ def test_training_update(benchmark, name, method):
     loss = benchmark.pedantic(update, rounds=3, warmup_rounds=1)
     benchmark.extra_info.update(
         window_steps=len(x0) * target.shape[1], loss=loss, threads=torch.get_num_threads(),
-        peak_rss_MiB=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+        flops=_update_flops(name), peak_rss_MiB=_peak_rss_MiB())
     assert loss == loss
+
+
+def _peak_rss_MiB() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _update_flops(name) -> int:
+    """FLOPs of one fast-path update (forward and backward) on one control group."""
+    task, model, x0, target, u = _group(name, torch.float32)
+    with FlopCounterMode(display=False) as counter:
+        _loss("fast", task, model, x0, target, u).backward()
+    return counter.get_total_flops()
+
+
+# (rows, inner, outer): one control group's RK4 stages through the widest hidden layers
+MATMUL_SHAPES = [(1088, 300, 300), (1088, 400, 400), (5440, 800, 800)]
+
+
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+@pytest.mark.parametrize("shape", MATMUL_SHAPES, ids=lambda s: "x".join(map(str, s)))
+def test_matmul(benchmark, shape, dtype):
+    m, k, n = shape
+    dt = getattr(torch, dtype)
+    a, b = torch.randn(m, k, dtype=dt), torch.randn(k, n, dtype=dt)
+    benchmark.group = "matrix multiply (the machine's limit)"
+    out = benchmark.pedantic(lambda: a @ b, rounds=20, iterations=5, warmup_rounds=2)
+    benchmark.extra_info.update(flops=2 * m * k * n, threads=torch.get_num_threads())
+    assert out.shape == (m, n)
