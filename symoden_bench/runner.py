@@ -183,7 +183,7 @@ def run_sweep(preset: Preset, out, *, backend: str = "local", workers: int | Non
     if todo:
         _prepare_data(todo, progress)
         runner = _run_ray if backend == "ray" else _run_local
-        runner(todo, out, workers, threads, address, summary, progress)
+        runner(todo, out, workers, threads, address, summary, progress, cuda)
     summary.wall_s = time.perf_counter() - t_start
     return summary
 
@@ -204,10 +204,14 @@ def _bar(n: int, progress: bool):
     return tqdm(total=n, desc="runs", unit="run")
 
 
-def _run_local(todo, out, workers, threads, address, summary, progress) -> None:
+def _run_local(todo, out, workers, threads, address, summary, progress, cuda) -> None:
     bar = _bar(len(todo), progress)
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
-                               initializer=_worker_init)
+    ctx = get_context("spawn")
+    slots = ctx.Queue()
+    for k in range(workers):
+        slots.put(k)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                               initargs=(slots, cuda))
     pending = {pool.submit(execute, s.to_dict(), str(out / "runs" / s.id), threads): s.id
                for s in todo}
     try:
@@ -231,13 +235,18 @@ def _run_local(todo, out, workers, threads, address, summary, progress) -> None:
             bar.close()
 
 
-def _worker_init() -> None:
+def _worker_init(slots, cuda: bool) -> None:
     # Ctrl-C goes to the whole process group: the parent handles it and stops the workers, so
     # they do not each print a traceback
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    slot = slots.get()
+    if cuda:       # one GPU per worker: before torch initialises CUDA in this process
+        visible = os.environ.get("CUDA_VISIBLE_DEVICES")
+        ids = visible.split(",") if visible else [str(i) for i in range(slot + 1)]
+        os.environ["CUDA_VISIBLE_DEVICES"] = ids[slot % len(ids)]
 
 
-def _run_ray(todo, out, workers, threads, address, summary, progress) -> None:
+def _run_ray(todo, out, workers, threads, address, summary, progress, cuda) -> None:
     try:
         import ray
     except ImportError:
@@ -246,7 +255,7 @@ def _run_ray(todo, out, workers, threads, address, summary, progress) -> None:
     if started:
         kwargs = {"address": address} if address else {"num_cpus": workers * threads}
         ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
-    remote = ray.remote(num_cpus=threads)(execute)
+    remote = ray.remote(num_cpus=threads, num_gpus=1 if cuda else 0)(execute)
     bar = _bar(len(todo), progress)
     pending = {remote.remote(s.to_dict(), str((out / "runs" / s.id).resolve()), threads): s.id
                for s in todo}
