@@ -69,7 +69,7 @@ def _train(args) -> int:
                          tau=args.tau, epochs=args.epochs, batch=args.batch,
                          schedule=args.schedule, lr=args.lr,
                          weight_decay=args.weight_decay, solver=args.solver,
-                         dtype="float64" if args.float64 else "float32", device=args.device)
+                         dtype="float64" if args.float64 else args.precision, device=args.device)
     try:
         c = config.resolved()
     except KeyError as e:
@@ -281,9 +281,10 @@ def _bench_table(results: dict) -> str:
     rows, by_group = [], {}
     for b in results["benchmarks"]:
         by_group.setdefault(b["group"] or "", []).append(b)
-    matmul32 = max((b["extra_info"]["flops"] / b["stats"]["mean"] for b in results["benchmarks"]
-                    if b["name"].startswith("test_matmul") and "float32" in b["name"]),
-                   default=None)
+    matmul = {b["name"].split("[")[1].split("-")[0]: b["extra_info"]["flops"] / b["stats"]["mean"]
+              for b in results["benchmarks"]
+              if b["name"].startswith("test_matmul") and "float32" in b["name"]}
+    matmul32 = max(matmul.values(), default=None)
     lines = []
     for group, bs in by_group.items():
         lines.append(f"\n{group}")
@@ -294,10 +295,16 @@ def _bench_table(results: dict) -> str:
             if "flops" in info:
                 gf = info["flops"] / mean / 1e9
                 extra.append(f"{gf:7.1f} GFLOP/s")
-                if matmul32 and not b["name"].startswith("test_matmul"):
-                    extra.append(f"{100 * gf * 1e9 / matmul32:4.0f}% of float32 matmul")
+                ref = matmul.get(info.get("matmul"))
+                if ref and not b["name"].startswith("test_matmul"):
+                    extra.append(f"{100 * gf * 1e9 / ref:4.0f}% of float32 matmul at "
+                                 f"{info['matmul']}")
             if "window_steps" in info:
                 extra.append(f"{info['window_steps'] / mean:9.0f} window-steps/s")
+            if "epochs" in info and "reached" in info:
+                extra.append(f"{'reached' if info['reached'] else 'not reached'} at epoch "
+                             f"{info['epochs']} (test error {info['test_error']:.3g}), "
+                             f"{info['train_s']:.1f} s of training")
             if "peak_rss_MiB" in info:
                 extra.append(f"peak {info['peak_rss_MiB']:.0f} MiB")
             name = b["name"].replace("test_", "", 1)
@@ -427,6 +434,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--weight-decay", type=float, help="weight decay (default: the paper's)")
     t.add_argument("--solver", default="rk4", help="ODE method: rk4 (classic, default), dopri5, ...")
     t.add_argument("--float64", action="store_true", help="train in float64 (default: float32)")
+    t.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
+                   help="float32 (default) or bfloat16: mixed precision, matrix products in "
+                        "bfloat16 (faster on CPUs with AMX and on GPUs; weights stay float32)")
     t.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     t.add_argument("--out", metavar="DIR", help="run folder (default: runs/TASK-MODEL-nN-sSEED)")
     t.add_argument("--no-evaluate", action="store_true", help="skip the evaluation")

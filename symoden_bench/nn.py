@@ -88,11 +88,18 @@ class PositiveDefinite(nn.Module):
 
     def linearize(self, y: torch.Tensor) -> Linearized:
         """A(y) with dA/dt = Ldot L^T + L Ldot^T along ydot, and the cotangent C of A pulled back
-        through L: dL = (C + C^T) L, restricted to the lower triangle."""
+        through L: dL = (C + C^T) L, restricted to the lower triangle. With d = 1, L is a scalar
+        function: one backward pass gives its whole gradient, and the forward tangent is a dot
+        product with it (one pass instead of two)."""
         net = self.net.linearize(y)
         L = _scatter_tril(net.out, self.d, self.rows, self.cols)
         eye = torch.eye(self.d, dtype=y.dtype, device=y.device)
         A = L @ L.transpose(-1, -2) + self.eps * eye
+        if self.d == 1:
+            dL_dy = net.vjp(torch.ones_like(net.out))                   # (B, dy)
+            return Linearized(
+                A, lambda ydot: (2 * L[..., 0, 0] * (dL_dy * ydot).sum(-1))[..., None, None],
+                lambda C: (2 * C[..., 0, 0] * L[..., 0, 0]).unsqueeze(-1) * dL_dy)
 
         def jvp(ydot):
             Ldot_Lt = _scatter_tril(net.jvp(ydot), self.d, self.rows, self.cols) @ L.transpose(-1, -2)

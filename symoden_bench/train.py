@@ -30,7 +30,9 @@ import torch
 from symoden_bench import data, models, tasks
 from symoden_bench.solvers import FIXED_STEP, odeint
 
-_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+# the weights' dtype; "bfloat16" is mixed precision: float32 weights, optimizer and loss, matrix
+# products in bfloat16 under autocast (AMX units run them ~4-8x faster than float32 here)
+_DTYPES = {"float32": torch.float32, "float64": torch.float64, "bfloat16": torch.float32}
 SCHEDULES = ("constant", "cosine")
 
 
@@ -41,7 +43,8 @@ class TrainConfig:
     lr, weight_decay: None takes the paper's per-task value (lr 1e-3 on tasks 1, 2 and 1e-4 on
     3-6; weight decay 1e-4, 5e-5 on the acrobots). batch: ``"group"``, ``"full"`` or a size.
     schedule: ``"constant"`` (the paper's) or ``"cosine"`` (lr decays to lr / 100 over the run,
-    by update). arch: overrides of the family's preset widths, e.g. ``{"V": [64, 64]}``.
+    by update). dtype: ``"float32"``, ``"float64"``, or ``"bfloat16"``: mixed precision (float32
+    weights, matrix products in bfloat16; evaluation stays float32). arch: overrides of the family's preset widths, e.g. ``{"V": [64, 64]}``.
     """
 
     task: str = "pendulum-embed"
@@ -246,7 +249,9 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
             losses = []
             for idx in batches:
                 idx = idx.to(device)
-                loss = loss_fn(model, x0[idx], target[idx], u[idx], task.dt, c.solver, fits)
+                with torch.autocast(device.type, dtype=torch.bfloat16,
+                                    enabled=c.dtype == "bfloat16"):
+                    loss = loss_fn(model, x0[idx], target[idx], u[idx], task.dt, c.solver, fits)
                 value = loss.item()
                 if not math.isfinite(value):
                     last = history["loss"][-1] if history["loss"] else None

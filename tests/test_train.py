@@ -112,7 +112,7 @@ def test_budget_in_updates():
     (dict(lr=2.0), ValueError, r"lr must be in \(0, 1\)"),
     (dict(epochs=0), ValueError, "epochs must be an integer >= 1"),
     (dict(batch="half"), ValueError, "batch must be 'group', 'full' or a positive size"),
-    (dict(dtype="float16"), ValueError, "dtype must be one of float32, float64"),
+    (dict(dtype="float16"), ValueError, "dtype must be one of float32, float64, bfloat16"),
 ])
 def test_bad_config_fails_before_work(kwargs, error, match, tmp_path):
     with pytest.raises(error, match=match):

@@ -3,11 +3,12 @@ the reference method, training from the same initial weights on the same data (6
 conditions, tau = 3, one Adam update per control group, float32):
 
 - ``fast-paper``: our training at the paper's settings (constant lr 1e-3);
-- ``fast-cosine``: the same with the cosine learning-rate schedule (``schedule = "cosine"``);
+- ``fast-tuned``: lr 5e-3 with the cosine schedule (``schedule = "cosine"``) over the 1000
+  epochs; ``fast-tuned-bf16`` the same in mixed precision (``dtype = "bfloat16"``);
 - ``reference``: the paper's public code's method (`reference.py`: create_graph, n^2 autograd
-  calls, torchdiffeq's adjoint RK4), capped at its 1000 epochs.
+  calls, torchdiffeq's adjoint RK4) at the paper's settings, capped at its 1000 epochs.
 
-The test error is measured every 10 epochs; a run stops at the first measurement at or below the
+The test error is measured every 5 epochs; a run stops at the first measurement at or below the
 target. Minutes to an hour each on a CPU: marked slow, outside CI.
 
     pytest tests/benchmarks/test_bench_convergence.py -m slow --benchmark-enable --benchmark-only
@@ -23,7 +24,7 @@ from symoden_bench.train import TrainConfig, loss_fn, train, training_batches
 from tests.benchmarks.reference import ReferenceField, reference_loss
 
 TARGET = 0.052
-EVERY = 10
+EVERY = 5
 EPOCHS = 1000
 
 
@@ -32,8 +33,12 @@ def _test_error(model, ds):
         return metrics.split_error(model, ds.test, ds.task.dt)[0]["mean"]
 
 
-def _fast(schedule, tmp_path, ds):
-    config = TrainConfig(task="pendulum-embed", model="symoden", epochs=EPOCHS, schedule=schedule)
+FAST = {"fast-paper": {}, "fast-tuned": {"lr": 5e-3, "schedule": "cosine"},
+        "fast-tuned-bf16": {"lr": 5e-3, "schedule": "cosine", "dtype": "bfloat16"}}
+
+
+def _fast(settings, tmp_path, ds):
+    config = TrainConfig(task="pendulum-embed", model="symoden", epochs=EPOCHS, **settings)
     state = {"eval_s": 0.0, "error": None, "epoch": None}
 
     def check(epoch, model, history):
@@ -76,7 +81,7 @@ def _reference(ds):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["fast-paper", "fast-cosine", "reference"])
+@pytest.mark.parametrize("method", [*FAST, "reference"])
 def test_time_to_paper_test_error(benchmark, method, tmp_path):
     ds = data.load(tasks.get("pendulum-embed"), 64)
     out = {}
@@ -85,7 +90,7 @@ def test_time_to_paper_test_error(benchmark, method, tmp_path):
         if method == "reference":
             out["state"], out["train_s"] = _reference(ds)
         else:
-            out["state"], out["train_s"] = _fast(method.split("-")[1], tmp_path, ds)
+            out["state"], out["train_s"] = _fast(FAST[method], tmp_path, ds)
     benchmark.group = "time to the paper's task 2 SymODEN test error (0.052)"
     benchmark.pedantic(run, rounds=1, iterations=1)
     s = out["state"]

@@ -26,7 +26,7 @@ from symoden_bench.train import TrainConfig, loss_fn, training_batches
 from tests.benchmarks.reference import ReferenceField, reference_loss
 
 TASKS = ("pendulum-embed", "cartpole")
-METHODS = ("fast", "reference", "reference-no-adjoint")
+METHODS = ("fast", "fast-bf16", "reference", "reference-no-adjoint")
 
 
 def _group(name, dtype, group=1):
@@ -44,6 +44,9 @@ def _group(name, dtype, group=1):
 def _loss(method, task, model, x0, target, u):
     if method == "fast":
         return loss_fn(model, x0, target, u, task.dt, "rk4", "trajectory")
+    if method == "fast-bf16":          # mixed precision, as TrainConfig(dtype="bfloat16")
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            return loss_fn(model, x0, target, u, task.dt, "rk4", "trajectory")
     return reference_loss(ReferenceField(model), x0, target, u, task.dt,
                           adjoint=method == "reference")
 
@@ -86,7 +89,7 @@ def test_training_update(benchmark, name, method):
     loss = benchmark.pedantic(update, rounds=3, warmup_rounds=1)
     benchmark.extra_info.update(
         window_steps=len(x0) * target.shape[1], loss=loss, threads=torch.get_num_threads(),
-        flops=_update_flops(name), peak_rss_MiB=_peak_rss_MiB())
+        flops=_update_flops(name), matmul=MATMUL_OF[name], peak_rss_MiB=_peak_rss_MiB())
     assert loss == loss
 
 
@@ -102,8 +105,9 @@ def _update_flops(name) -> int:
     return counter.get_total_flops()
 
 
-# (rows, inner, outer): one control group's RK4 stages through the widest hidden layers
+# (rows, inner, outer): one control group's windows through the widest hidden layers
 MATMUL_SHAPES = [(1088, 300, 300), (1088, 400, 400), (5440, 800, 800)]
+MATMUL_OF = {"pendulum-embed": "1088x300x300", "cartpole": "1088x400x400"}
 
 
 @pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
