@@ -71,7 +71,13 @@ class MLP(nn.Module):
 
 class PositiveDefinite(nn.Module):
     """A matrix function A(y) = L(y) L(y)^T + eps I, positive definite for every input: an MLP gives
-    the d (d + 1) / 2 entries of the lower-triangular L. Output (B, d, d)."""
+    the d (d + 1) / 2 entries of the lower-triangular L. Output (B, d, d).
+
+    Initialised near A = (1 + eps) I (the output biases of L's diagonal are 1): as M^-1, the
+    momenta p = M v then start at the scale of the velocities. With L near 0, A = eps I made
+    p = v / eps = 10 v, which saturated the tanh layers of the networks that take p (measured on
+    task 2, 16 initial conditions, 200 updates: unstructured SymODEN's test error 390 -> 4.7,
+    geometric 1.9 -> 1.2, SymODEN unchanged at 0.2)."""
 
     def __init__(self, in_dim: int, hidden: tuple[int, ...], d: int, eps: float = 0.1):
         super().__init__()
@@ -80,6 +86,8 @@ class PositiveDefinite(nn.Module):
         rows, cols = torch.tril_indices(d, d)
         self.register_buffer("rows", rows, persistent=False)
         self.register_buffer("cols", cols, persistent=False)
+        with torch.no_grad():
+            self.net.layers[-1].bias[rows == cols] = 1.0
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:
         L = _scatter_tril(self.net(y), self.d, self.rows, self.cols)

@@ -16,20 +16,19 @@ from tests.test_models import true_symoden
 # Learning on a small pendulum set (16 initial conditions, full-batch Adam at lr 3e-3, narrow
 # networks so that the test takes seconds): the trained model's test error must be at most
 # 1 / FACTOR of the untrained one's (same seed, same architecture). Measured on this machine:
-# symoden 292 -> 0.06 (150 epochs), geometric 293 -> 5.3, naive 289 -> 47, hnn 521 -> 116,
-# unstructured (on (q, p) data) 521 -> 129 (100 epochs).
+# symoden 289 -> 0.06, geometric 297 -> 10.8, naive 289 -> 47 (150 epochs), hnn 521 -> 116,
+# unstructured 292 -> 96 on embedded data and 521 -> 129 on (q, p) data (100 epochs).
 SMALL = {"symoden": {"L": (32, 32), "V": (32, 32), "g": (32, 32)},
          "unstructured": {"H": (64, 64), "L": (32, 32), "g": (32, 32)},
          "geometric": {"L": (32, 32), "hidden": (64, 64)}, "naive": {"hidden": (64, 64)},
          "hnn": {"hidden": (64, 64)}}
-LEARNING = {"symoden": ("pendulum-embed", 100, 20.0), "unstructured": ("pendulum-qp", 100, 2.5),
-            "geometric": ("pendulum-embed", 100, 10.0), "naive": ("pendulum-embed", 150, 3.0),
-            "hnn": ("pendulum-qp", 150, 3.0)}
+LEARNING = [("symoden", "pendulum-embed", 100, 20.0), ("unstructured", "pendulum-qp", 100, 2.5),
+            ("unstructured", "pendulum-embed", 100, 2.0), ("geometric", "pendulum-embed", 100, 10.0),
+            ("naive", "pendulum-embed", 150, 3.0), ("hnn", "pendulum-qp", 150, 3.0)]
 
 
-@pytest.mark.parametrize("family", sorted(LEARNING))
-def test_learning_happens(family, tmp_path):
-    name, epochs, factor = LEARNING[family]
+@pytest.mark.parametrize("family, name, epochs, factor", LEARNING)
+def test_learning_happens(family, name, epochs, factor, tmp_path):
     task = tasks.get(name)
     ds = data.load(task, n_train=16)
     config = TrainConfig(task=name, model=family, n_train=16, epochs=epochs, batch="full",
