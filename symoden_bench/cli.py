@@ -415,8 +415,8 @@ def _parser() -> argparse.ArgumentParser:
         description="Train a model family on a task's training windows (the paper's settings by "
                     "default: 64 initial conditions, tau = 3, 1000 epochs of one Adam update per "
                     "control group), store the run (config, history, checkpoint) and evaluate it.")
-    t.add_argument("--task", required=True, choices=tasks.names(), metavar="TASK",
-                   help=f"one of: {', '.join(tasks.names())}")
+    t.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK",
+                   help=f"one of: {', '.join(tasks.names(True))}")
     t.add_argument("--model", required=True, choices=models.names(), metavar="FAMILY",
                    help=f"one of: {', '.join(models.names())}")
     t.add_argument("--epochs", type=_count(1), default=1000, help="epochs (default: 1000)")
@@ -511,7 +511,7 @@ def _parser() -> argparse.ArgumentParser:
                     "function named make that builds one), or a .npz of predicted trajectories "
                     "(--predictions; format in symoden_bench.score). With --results the scores "
                     "join a results store, beside our families in its report.")
-    sc.add_argument("--task", required=True, choices=tasks.names(), metavar="TASK")
+    sc.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK")
     how = sc.add_mutually_exclusive_group(required=True)
     how.add_argument("--predictions", metavar="FILE.npz", help="predicted trajectories")
     how.add_argument("--field", metavar="MODULE:ATTR", help="an importable vector field")
@@ -546,7 +546,7 @@ def _parser() -> argparse.ArgumentParser:
                        description="Render a test trajectory of a task from MuJoCo off-screen, "
                                    "optionally with a trained model's open-loop prediction as a "
                                    "translucent ghost.")
-    r.add_argument("--task", required=True, choices=tasks.names(), metavar="TASK")
+    r.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK")
     r.add_argument("--run", metavar="RUN_DIR", help="draw this run's prediction as a ghost")
     r.add_argument("--index", type=int, default=0, help="test trajectory (default: 0)")
     r.add_argument("--steps", type=_count(1), help="steps of dt (default: the prediction length)")

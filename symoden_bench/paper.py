@@ -77,3 +77,11 @@ SIZES = {
 def table_entry(paper_task: int, family: str, split: str):
     """(mean, std) of the headline table, or None where the paper has no number."""
     return TABLE.get(paper_task, {}).get(family, {}).get(split)
+
+# Appendix D, HNN ablation (task 1 unforced, 25 trajectories x 45 steps, prediction over 90):
+# HNN_ABLATION[data][family] = (train error, prediction error)
+HNN_ABLATION = {
+    "annulus": {"unstructured": (56.59, 440.78), "hnn": (290.67, 564.16)},
+    "rectangle": {"unstructured": (502.60, 4363.87), "hnn": (5457.80, 26209.17)},
+}
+HNN_TASKS = {"annulus": "pendulum-qp-annulus", "rectangle": "pendulum-qp-rectangle"}

@@ -100,7 +100,8 @@ def aggregate(records: list[dict]) -> list[dict]:
 
 def _group_order(g):
     fam = _FAMILY_ORDER.index(g["family"]) if g["family"] in _FAMILY_ORDER else len(_FAMILY_ORDER)
-    return (tasks.names().index(g["task"]) if g["task"] in tasks.names() else 99, fam,
+    known = tasks.names(ablations=True)
+    return (known.index(g["task"]) if g["task"] in known else 99, fam,
             g["family"], g["n_train"], g["tau"] or 0, g["epochs"] or 0)
 
 
@@ -122,6 +123,8 @@ def headline(groups: list[dict]) -> list[dict]:
     else the one with the largest budget."""
     chosen = {}
     for g in groups:
+        if g["task"] not in tasks.names():          # the ablations have tables of their own
+            continue
         key = (g["task"], g["family"])
         best = chosen.get(key)
         score = ((g["n_train"], g["tau"]) == (64, 3), g["updates"] or 0, len(g["seeds"]))
@@ -129,7 +132,7 @@ def headline(groups: list[dict]) -> list[dict]:
             chosen[key] = (score, g)
     rows = []
     for (task, family), (_, g) in sorted(chosen.items(), key=lambda kv: _group_order(kv[1][1])):
-        pt = tasks.get(task).paper_task if task in tasks.names() else None
+        pt = tasks.get(task).paper_task if task in tasks.names() else None   # not ablations
         for s in SPLITS:
             ref = paper.table_entry(pt, family, s) if pt else None
             rows.append({"task": task, "paper_task": pt, "family": family, "split": s,
@@ -155,6 +158,28 @@ def tau_table(groups: list[dict]) -> list[dict]:
             if g["tau"] in paper.TAU["tau"]:
                 row[f"paper_{s}"] = paper.TAU[s][paper.TAU["tau"].index(g["tau"])]
                 row[f"{s}_worse"] = g[f"{s}_mean"] > row[f"paper_{s}"]
+        rows.append(row)
+    return rows
+
+
+def hnn_table(groups: list[dict]) -> list[dict]:
+    """Appendix D: train and prediction error per family on annulus and rectangle data, beside
+    the paper's (only where the store has runs of those tasks)."""
+    rows = []
+    families = sorted({g["family"] for g in groups if g["task"] in paper.HNN_TASKS.values()},
+                      key=lambda f: _FAMILY_ORDER.index(f) if f in _FAMILY_ORDER else 99)
+    for family in families:
+        row = {"family": family}
+        for kind, task in paper.HNN_TASKS.items():
+            g = max((g for g in groups if g["task"] == task and g["family"] == family),
+                    key=lambda g: (g["updates"] or 0), default=None)
+            ref = paper.HNN_ABLATION[kind].get(family)
+            for k, s in enumerate(("train", "prediction")):
+                cell = _cell(g, s) if g else "-"
+                if ref:
+                    cell += f" / paper {ref[k]:g}" + (" (worse)" if g and g[f"{s}_mean"] > ref[k]
+                                                      else "")
+                row[f"{kind}_{s}"] = cell
         rows.append(row)
     return rows
 
@@ -190,7 +215,7 @@ def _figures(records, groups, fig_dir: Path) -> list[tuple[str, Path]]:
             rec = next(r for r in records if r["id"] == g["runs"][0])
             by_task[row["task"]][row["family"]] = json.loads(rec["_metrics"].read_text())
     for task, curves in by_task.items():
-        p = plots.task_curves_figure(tasks.get(task).id if task in tasks.names() else task,
+        p = plots.task_curves_figure(tasks.get(task).id if task in tasks.names(True) else task,
                                      curves, fig_dir / f"{task}-curves.png")
         out.append((f"{task}: MSE(t) and total energy along a test trajectory, every family "
                     f"(first seed), ground truth dashed", p))
@@ -225,6 +250,7 @@ def write(store, out_dir=None) -> Path:
     groups = aggregate(records)
     head = headline(groups)
     taus = tau_table(groups)
+    hnns = hnn_table(groups)
     figures = _figures(records, groups, out / "figures")
     prov = next((_read(store / "runs" / r["id"] / "provenance.json") for r in records
                  if (store / "runs" / r["id"] / "provenance.json").exists()), None) or {}
@@ -236,7 +262,8 @@ def write(store, out_dir=None) -> Path:
     from symoden_bench.train import write_json
     write_json(out / "results.json", {"store": str(store), "sweeps": [
         {k: s[k] for k in ("preset", "source", "backend", "started")} for s in info.get("sweeps", [])],
-        "runs": public, "groups": groups, "table": head, "tau": taus, "provenance": prov})
+        "runs": public, "groups": groups, "table": head, "tau": taus, "hnn": hnns,
+        "provenance": prov})
     keys = sorted({k for r in public for k in r}, key=lambda k: (k not in ("id", "task", "family"), k))
     with open(out / "results.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
@@ -283,11 +310,19 @@ def write(store, out_dir=None) -> Path:
     tau_rows = [[r["tau"], r["n_train"], r["updates"], *[r[s] for s in SPLITS],
                  *[r.get(f"paper_{s}", "-") for s in SPLITS]] for r in taus]
 
+    hnn_headers = ["family", "annulus: train", "annulus: prediction", "rectangle: train",
+                   "rectangle: prediction"]
+    hnn_rows = [[r["family"], r["annulus_train"], r["annulus_prediction"], r["rectangle_train"],
+                 r["rectangle_prediction"]] for r in hnns]
+    hnn_worse = [[False] + ["(worse)" in c for c in r[1:]] for r in hnn_rows]
     md = ["# symoden-bench report", "", intro, "",
           "## The appendix table, beside the paper's", "", _table_md(t_headers, t_rows), "",
           "Settings behind each cell:", "", *[f"- {x}" for x in settings], ""]
     if taus:
         md += ["## Time horizon (task 2, SymODEN)", "", _table_md(tau_headers, tau_rows), ""]
+    if hnns:
+        md += ["## HNN ablation (appendix D: unforced pendulum, 45 points, prediction over 90)",
+               "", _table_md(hnn_headers, hnn_rows), ""]
     md += ["## Figures", ""]
     md += [f"![{c}](figures/{p.name})\n\n*{c}*\n" for c, p in figures]
     md += ["## Runs", "", _table_md(run_headers, run_rows), "",
@@ -309,6 +344,9 @@ def write(store, out_dir=None) -> Path:
             + "".join(f"<li>{html.escape(x)}</li>" for x in settings) + "</ul>"]
     if taus:
         body += ["<h2>Time horizon (task 2, SymODEN)</h2>", _table_html(tau_headers, tau_rows)]
+    if hnns:
+        body += ["<h2>HNN ablation (appendix D)</h2>",
+                 _table_html(hnn_headers, hnn_rows, hnn_worse)]
     body += ["<h2>Figures</h2>", figs_html or "<p>No finished runs to plot.</p>",
              "<h2>Runs</h2>", _table_html(run_headers, run_rows, run_bad),
              "<h2>Provenance</h2>",

@@ -147,9 +147,10 @@ def _int_list(where: str, key: str, value, least: int) -> list[int]:
     return list(value)
 
 
-def _names(where: str, key: str, value, known: tuple[str, ...], kind: str) -> list[str]:
+def _names(where: str, key: str, value, known: tuple[str, ...], kind: str,
+           every: tuple[str, ...] | None = None) -> list[str]:
     if value == "all":
-        return list(known)
+        return list(every or known)
     if isinstance(value, str) or not value:
         raise PresetError(f"{where}: key {key!r} must be \"all\" or a non-empty list of {kind}s")
     for v in value:
@@ -193,7 +194,8 @@ def from_dict(raw: dict, name: str, source: str) -> Preset:
                 _int_list(source, f"arch.{family}.{key}", value, 1)
     preset = Preset(
         name=name, source=source, description=sw.get("description", ""),
-        tasks=_names(source, "sweep.tasks", sw["tasks"], tasks.names(), "task"),
+        tasks=_names(source, "sweep.tasks", sw["tasks"], tasks.names(ablations=True), "task",
+                     every=tasks.names()),
         models=_names(source, "sweep.models", sw["models"], models.names(), "family"),
         seeds=_int_list(source, "sweep.seeds", sw["seeds"], 0),
         n_train=_int_list(source, "sweep.n_train", sw["n_train"], 1),

@@ -32,7 +32,10 @@ class Task:
 
     ``q_range`` holds (low, high) per coordinate; ``rate_range`` (low, high) per coordinate of the
     second half of the state: velocities v (rad/s, m/s), or momenta p where ``observation`` is
-    ``"qp"`` (task 1). ``controls`` lists the constant inputs, each of length nu.
+    ``"qp"`` (task 1). ``controls`` lists the constant inputs, each of length nu. ``annulus``
+    (r_min, r_max): initial (q, p) uniform in radius and angle in that annulus of the phase plane
+    instead (HNN's sampling; one coordinate, (q, p) observed). ``ablation``: a variant for one of
+    the paper's ablations, not one of the six benchmark tasks.
     """
 
     name: str
@@ -48,6 +51,8 @@ class Task:
     n_test: int = 64
     version: int = 1
     description: str = ""
+    annulus: tuple[float, float] | None = None
+    ablation: bool = False
 
     @property
     def id(self) -> str:
@@ -89,9 +94,15 @@ class Task:
     def sample_initial(self, rng: np.random.Generator, n: int):
         """n initial states (q0, v0), each (n, nq), uniform in the task's ranges. Row k depends only
         on the stream's first k draws, so a smaller draw is a prefix of a larger one."""
-        lo, hi = np.array(self.q_range + self.rate_range, dtype=np.float64).T
-        z = lo + (hi - lo) * rng.random((n, 2 * self.nq))
-        q0, second = z[:, :self.nq], z[:, self.nq:]
+        if self.annulus is not None:        # HNN's: radius and angle uniform, (q, p) = r (cos, sin)
+            r_lo, r_hi = self.annulus
+            u = rng.random((n, 2))
+            r, theta = r_lo + (r_hi - r_lo) * u[:, :1], 2 * np.pi * u[:, 1:]
+            q0, second = r * np.cos(theta), r * np.sin(theta)
+        else:
+            lo, hi = np.array(self.q_range + self.rate_range, dtype=np.float64).T
+            z = lo + (hi - lo) * rng.random((n, 2 * self.nq))
+            q0, second = z[:, :self.nq], z[:, self.nq:]
         v0 = self.sys.velocity(q0, second) if self.observation == "qp" else second
         return q0, v0
 
@@ -116,13 +127,24 @@ _TASKS = (
          description="fully-actuated cartpole (cart force, hinge torque), on R^1 x S^1"),
     Task("acrobot-fa", 6, "acrobot-fa", "embed", 0.05, _BOX_ACROBOT, _BOX_ACROBOT, _PAIRS,
          description="fully-actuated acrobot (elbow, shoulder torques), on T^2"),
+    # Appendix D, HNN against unstructured SymODEN: unforced pendulum, (q, p) observed, 45 points
+    # per training trajectory, predictions over 90; initial states in HNN's annulus (radius 1.3 to
+    # 2.3, as Greydanus et al.'s pendulum: no trajectory passes the inverted position) or in
+    # task 1's rectangle
+    Task("pendulum-qp-annulus", 1, "pendulum", "qp", 0.05, ((-2.3, 2.3),), ((-2.3, 2.3),),
+         ((0.0,),), points=45, prediction_points=90, annulus=(1.3, 2.3), ablation=True,
+         description="appendix D: unforced pendulum, (q, p) in HNN's annulus"),
+    Task("pendulum-qp-rectangle", 1, "pendulum", "qp", 0.05, ((-PI, 2 * PI),), ((-PI, 2 * PI),),
+         ((0.0,),), points=45, prediction_points=90, ablation=True,
+         description="appendix D: unforced pendulum, (q, p) in task 1's rectangle"),
 )
 _REGISTRY = {t.name: t for t in _TASKS}
 
 
-def names() -> tuple[str, ...]:
-    """The task names `get` accepts (each also with its version suffix, e.g. ``-v1``)."""
-    return tuple(_REGISTRY)
+def names(ablations: bool = False) -> tuple[str, ...]:
+    """The six benchmark tasks' names (with ``ablations``, also the variants of the paper's
+    ablations); `get` accepts each, also with its version suffix (e.g. ``-v1``)."""
+    return tuple(t.name for t in _TASKS if ablations or not t.ablation)
 
 
 def get(name: str) -> Task:

@@ -167,3 +167,20 @@ def test_cli_data_generates_then_reuses(tmp_path, capsys):
     assert "read from cache" in capsys.readouterr().out
     assert main(["data", "--task", "pendulum", "--cache-dir", str(tmp_path)]) == 2
     assert "unknown task 'pendulum'" in capsys.readouterr().err
+
+
+def test_hnn_ablation_tasks():
+    """Appendix D's variants: unforced, 45 points (prediction 90), initial (q, p) in HNN's annulus
+    (radius 1.3 to 2.3) or in task 1's rectangle; not among the six benchmark tasks."""
+    annulus, rectangle = tasks.get("pendulum-qp-annulus"), tasks.get("pendulum-qp-rectangle")
+    assert "pendulum-qp-annulus" not in tasks.names()
+    assert "pendulum-qp-annulus" in tasks.names(ablations=True)
+    ds = data.load(annulus, 25)
+    assert ds.train.x.shape == (25, 45, 2) and ds.prediction.x.shape == (25, 90, 2)
+    assert not ds.train.u.any()
+    r = np.hypot(ds.train.x[:, 0, 0], ds.train.x[:, 0, 1])
+    assert r.min() >= 1.3 and r.max() <= 2.3
+    # none passes the inverted position: the energy stays below V(pi) = 10 J
+    assert annulus.energy(ds.prediction.x).max() < 10
+    x0 = data.load(rectangle, 25).train.x[:, 0]
+    assert x0.min() >= -np.pi and x0.max() < 2 * np.pi and np.hypot(*x0.T).max() > 2.3

@@ -22,6 +22,9 @@ def store(tmp_path_factory):
     tau = sweep.load("smoke", ['sweep.tasks=["pendulum-embed"]', 'sweep.models=["symoden"]',
                                "sweep.tau=[1, 3]"])
     runner.run_sweep(tau, out, workers=2, threads=1, progress=False)
+    hnn = sweep.load("hnn", ["train.epochs=2", "sweep.n_train=[4]", "arch.unstructured.H=[16, 16]",
+                             "arch.unstructured.g=[16, 16]", "arch.hnn.hidden=[16, 16]"])
+    runner.run_sweep(hnn, out, workers=2, threads=1, progress=False)
     (out / "runs" / "pendulum-embed.naive.half-written").mkdir()     # as an interrupted run
     return out
 
@@ -32,6 +35,9 @@ def test_report_tables_and_files(store):
     assert "paper 0.052 +- 0.241" in md            # task 2 SymODEN test, the paper's cell
     assert "(worse)" in md                          # 2 epochs of tiny nets: worse than the paper
     assert "## Time horizon" in md and "0.579" in md and "0.098" in md
+    assert "## HNN ablation" in md and "paper 440.78" in md and "paper 26209.2" in md
+    table = md.split("## The appendix table")[1].split("## ")[0]
+    assert "annulus" not in table and "rectangle" not in table     # ablations: their own table
     for name in re.findall(r"\(figures/([^)]+\.png)\)", md):
         assert (out / "figures" / name).stat().st_size > 5000
     assert (out / "figures" / "pendulum-embed-learned.png").exists()
