@@ -184,6 +184,22 @@ def hnn_table(groups: list[dict]) -> list[dict]:
     return rows
 
 
+def control_results(store: Path, records: list[dict]) -> list[dict]:
+    """The closed-loop control results (``control-SCENARIO.json``, written by ``symoden-bench
+    control --run``) and videos (``*.mp4``, ``*.gif``) found in the store's run folders."""
+    out = []
+    for r in records:
+        d = store / "runs" / r["id"]
+        for f in sorted(d.glob("control-*.json")):
+            res = _read(f) or {}
+            scenario = f.stem[len("control-"):]
+            videos = sorted(p for p in d.iterdir()
+                            if p.suffix in (".mp4", ".gif") and p.stem.startswith(scenario))
+            out.append({"run": r["id"], "scenario": scenario, **res,
+                        "videos": [str(v.relative_to(store)) for v in videos]})
+    return out
+
+
 def _table_md(headers, rows) -> str:
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
@@ -251,6 +267,7 @@ def write(store, out_dir=None) -> Path:
     head = headline(groups)
     taus = tau_table(groups)
     hnns = hnn_table(groups)
+    controls = control_results(store, records)
     figures = _figures(records, groups, out / "figures")
     prov = next((_read(store / "runs" / r["id"] / "provenance.json") for r in records
                  if (store / "runs" / r["id"] / "provenance.json").exists()), None) or {}
@@ -263,6 +280,7 @@ def write(store, out_dir=None) -> Path:
     write_json(out / "results.json", {"store": str(store), "sweeps": [
         {k: s[k] for k in ("preset", "source", "backend", "started")} for s in info.get("sweeps", [])],
         "runs": public, "groups": groups, "table": head, "tau": taus, "hnn": hnns,
+        "control": controls,
         "provenance": prov})
     keys = sorted({k for r in public for k in r}, key=lambda k: (k not in ("id", "task", "family"), k))
     with open(out / "results.csv", "w", newline="") as f:
@@ -315,6 +333,11 @@ def write(store, out_dir=None) -> Path:
     hnn_rows = [[r["family"], r["annulus_train"], r["annulus_prediction"], r["rectangle_train"],
                  r["rectangle_prediction"]] for r in hnns]
     hnn_worse = [[False] + ["(worse)" in c for c in r[1:]] for r in hnn_rows]
+    c_headers = ["scenario", "controller from", "success", "time to target (s)", "peak |u|",
+                 "effort", "video"]
+    c_rows = [[c["scenario"], c["run"], c.get("success"), _fmt(c.get("time_to_target_s")),
+               _fmt(c.get("peak_abs_u")), _fmt(c.get("effort")), ", ".join(c["videos"]) or "-"]
+              for c in controls]
     md = ["# symoden-bench report", "", intro, "",
           "## The appendix table, beside the paper's", "", _table_md(t_headers, t_rows), "",
           "Settings behind each cell:", "", *[f"- {x}" for x in settings], ""]
@@ -323,6 +346,9 @@ def write(store, out_dir=None) -> Path:
     if hnns:
         md += ["## HNN ablation (appendix D: unforced pendulum, 45 points, prediction over 90)",
                "", _table_md(hnn_headers, hnn_rows), ""]
+    if controls:
+        md += ["## Control from learned models (in the MuJoCo loop)", "",
+               _table_md(c_headers, c_rows), ""]
     md += ["## Figures", ""]
     md += [f"![{c}](figures/{p.name})\n\n*{c}*\n" for c, p in figures]
     md += ["## Runs", "", _table_md(run_headers, run_rows), "",
@@ -347,6 +373,20 @@ def write(store, out_dir=None) -> Path:
     if hnns:
         body += ["<h2>HNN ablation (appendix D)</h2>",
                  _table_html(hnn_headers, hnn_rows, hnn_worse)]
+    if controls:
+        def video(rel: str) -> str:
+            p = store / rel
+            kind = "video/mp4" if p.suffix == ".mp4" else "image/gif"
+            data = "data:" + kind + ";base64," + base64.b64encode(p.read_bytes()).decode()
+            if p.suffix == ".gif":
+                return f'<img src="{data}" alt="{html.escape(rel)}">'
+            return (f'<video controls muted loop src="{data}" title="{html.escape(rel)}">'
+                    "</video>")
+        body += ["<h2>Control from learned models (in the MuJoCo loop)</h2>",
+                 _table_html(c_headers, c_rows),
+                 "".join(f"<figure>{video(v)}<figcaption>{html.escape(c['scenario'])}: "
+                         f"{html.escape(c['run'])}</figcaption></figure>"
+                         for c in controls for v in c["videos"])]
     body += ["<h2>Figures</h2>", figs_html or "<p>No finished runs to plot.</p>",
              "<h2>Runs</h2>", _table_html(run_headers, run_rows, run_bad),
              "<h2>Provenance</h2>",
@@ -359,7 +399,7 @@ def write(store, out_dir=None) -> Path:
             "body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
             "table{border-collapse:collapse;font-size:13px;margin:1em 0}"
             "td,th{border:1px solid #ccc;padding:3px 6px;text-align:left}"
-            "td.worse{background:#fde2e1}figure{margin:1em 0}img{max-width:100%}"
+            "td.worse{background:#fde2e1}figure{margin:1em 0}img,video{max-width:100%}"
             "figcaption{font-size:13px;color:#444}</style></head><body>"
             + "".join(body) + "</body></html>")
     (out / "report.html").write_text(page)

@@ -53,7 +53,7 @@ def test_report_tables_and_files(store):
 
 def test_html_is_self_contained(store):
     page = (report.write(store) / "report.html").read_text()
-    srcs = re.findall(r'src="([^"]*)"', page)
+    srcs = [s for s in re.findall(r'src="([^"]*)"', page) if not s.startswith("data:image/gif")]
     assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)
     assert len(srcs) == len(list((store / "report" / "figures").glob("*.png")))
     assert "class=worse" in page
@@ -79,4 +79,24 @@ def test_report_opens_in_headless_chromium(store, tmp_path):
          "--dump-dom", probe.as_uri()], capture_output=True, text=True, timeout=120).stdout
     title = re.search(r"<title>(.*?)</title>", dom).group(1)
     n = len(list((store / "report" / "figures").glob("*.png")))
+    n += len(list((store / "runs").glob("*/*.gif")))              # control videos, if any
     assert title == f"images={n} broken=0 errors=0", title
+
+
+def test_control_results_and_videos_are_reported(store, tmp_path):
+    """A controller built from a run's model, driven in MuJoCo (`symoden-bench control --run`),
+    shows in the report with its video inlined (the smoke model is too crude to swing up: the
+    report says so)."""
+    from symoden_bench import cli
+    run = next((store / "runs").glob("pendulum-embed.symoden.n4.tau2.*"))
+    video = run / "pendulum-swingup.gif"
+    rc = cli.main(["control", "--task", "pendulum-embed", "--run", str(run), "--video", str(video)])
+    result = json.loads((run / "control-pendulum-swingup.json").read_text())
+    assert rc == (0 if result["success"] else 1) and video.stat().st_size > 1000
+    out = report.write(store)
+    md = (out / "report.md").read_text()
+    assert "## Control from learned models" in md and f"runs/{run.name}/pendulum-swingup.gif" in md
+    page = (out / "report.html").read_text()
+    assert 'src="data:image/gif;base64,' in page
+    data = json.loads((out / "results.json").read_text())["control"]
+    assert data[0]["scenario"] == "pendulum-swingup" and data[0]["success"] == result["success"]
