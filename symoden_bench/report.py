@@ -239,7 +239,7 @@ def _figures(records, groups, fig_dir: Path) -> list[tuple[str, Path]]:
         if "grid" in m.get("learned", {}):
             p = plots.learned_figure(tasks.get(task).id, m["learned"], fig_dir / f"{task}-learned.png")
             out.append((f"{task}: SymODEN's learned M^-1, V, g against the truth", p))
-    for task in {g["task"] for g in groups}:
+    for task in [t for t in tasks.names() if any(g["task"] == t for g in groups)]:
         fams = defaultdict(list)
         for g in groups:
             if g["task"] == task:

@@ -22,6 +22,9 @@ def store(tmp_path_factory):
     tau = sweep.load("smoke", ['sweep.tasks=["pendulum-embed"]', 'sweep.models=["symoden"]',
                                "sweep.tau=[1, 3]"])
     runner.run_sweep(tau, out, workers=2, threads=1, progress=False)
+    sizes = sweep.load("smoke", ['sweep.tasks=["pendulum-embed"]', 'sweep.models=["symoden"]',
+                                 "sweep.n_train=[4, 8]"])
+    runner.run_sweep(sizes, out, workers=2, threads=1, progress=False)
     hnn = sweep.load("hnn", ["train.epochs=2", "sweep.n_train=[4]", "arch.unstructured.H=[16, 16]",
                              "arch.unstructured.g=[16, 16]", "arch.hnn.hidden=[16, 16]"])
     runner.run_sweep(hnn, out, workers=2, threads=1, progress=False)
@@ -41,6 +44,7 @@ def test_report_tables_and_files(store):
     for name in re.findall(r"\(figures/([^)]+\.png)\)", md):
         assert (out / "figures" / name).stat().st_size > 5000
     assert (out / "figures" / "pendulum-embed-learned.png").exists()
+    assert (out / "figures" / "pendulum-embed-sizes.png").stat().st_size > 5000
     rows = list(csv.DictReader(open(out / "results.csv")))
     assert len(rows) == len(list((store / "runs").iterdir()))
     half = [r for r in rows if r["id"] == "pendulum-embed.naive.half-written"]
