@@ -278,7 +278,7 @@ _BENCH_FILES = {"training": "test_bench_training.py", "convergence": "test_bench
 def _bench_table(results: dict) -> str:
     """A readable table of a pytest-benchmark JSON: time per call, the ratio to the fastest of
     its group, GFLOP/s where the benchmark counted its FLOPs, and peak memory."""
-    rows, by_group = [], {}
+    by_group = {}
     for b in results["benchmarks"]:
         by_group.setdefault(b["group"] or "", []).append(b)
     matmul = {b["name"].split("[")[1].split("-")[0]: b["extra_info"]["flops"] / b["stats"]["mean"]

@@ -20,7 +20,7 @@ import pytest
 import torch
 
 from symoden_bench import data, metrics, models, tasks
-from symoden_bench.train import TrainConfig, loss_fn, train, training_batches
+from symoden_bench.train import TrainConfig, train, training_batches
 from tests.benchmarks.reference import ReferenceField, reference_loss
 
 TARGET = 0.052
