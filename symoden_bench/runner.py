@@ -17,6 +17,7 @@ written atomically, so the report never reads a partial run.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -153,6 +154,33 @@ def run_sweep(preset: Preset, out, *, backend: str = "local", workers: int | Non
     threads (default: cores // workers). Ray: ``address`` of a cluster, else a local one."""
     t_start = time.perf_counter()
     out = open_store(out)
+    with _lock(out):
+        return _run_sweep(preset, out, backend, workers, threads, address, progress, t_start)
+
+
+@contextlib.contextmanager
+def _lock(out: Path):
+    """One sweep at a time per store: a second one would redo the first's unfinished runs."""
+    import fcntl
+    f = open(out / ".lock", "a+")
+    try:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            raise StoreError(f"{out}: another sweep is running on this store (pid "
+                             f"{f.read().strip() or '?'}); wait for it, or stop it and resume "
+                             f"with the same command") from None
+        f.seek(0)
+        f.truncate()
+        f.write(str(os.getpid()))
+        f.flush()
+        yield
+    finally:
+        f.close()
+
+
+def _run_sweep(preset, out, backend, workers, threads, address, progress, t_start) -> Summary:
     specs = preset.runs()
     info = json.loads((out / "store.json").read_text())
     info["sweeps"].append({"preset": preset.name, "source": preset.source,

@@ -155,3 +155,13 @@ def test_run_spec_round_trips():
     spec = sweep.RunSpec(TrainConfig(task="cartpole", model="geometric", epochs=7))
     again = sweep.RunSpec.from_dict(json.loads(json.dumps(spec.to_dict())))
     assert again.id == spec.id and again.config == spec.config
+
+
+def test_one_sweep_at_a_time_per_store(tmp_path):
+    out = runner.open_store(tmp_path / "s")
+    with runner._lock(out):
+        with pytest.raises(runner.StoreError, match="another sweep is running"):
+            runner.run_sweep(sweep.load("smoke", SMALL), out, progress=False)
+    s = runner.run_sweep(sweep.load("smoke", SMALL + ['sweep.models=["naive"]']), out,
+                         workers=1, threads=1, progress=False)
+    assert s.complete and len(s.finished) == 2
