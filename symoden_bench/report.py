@@ -55,6 +55,7 @@ def collect(store) -> list[dict]:
                "status": result["status"] if result else "unfinished",
                "reason": (result or {}).get("reason", ""),
                "wall_s": (result or {}).get("wall_s"),
+               "peak_rss_MiB": (result or {}).get("peak_rss_MiB"),
                "train_wall_s": (result or {}).get("train_wall_s")}
         meta = _read(d / "config.json") or {}
         rec.update(updates=meta.get("updates"), n_params=meta.get("n_params"),
@@ -314,10 +315,12 @@ def write(store, out_dir=None) -> Path:
         settings.append(f"{task}: " + "; ".join(
             f"{r['family']} n_train {r['n_train']}, tau {r['tau']}, {r['updates']} updates, "
             f"{r['seeds']} seed(s), {r['n_params']} parameters" for r in rs))
-    run_headers = ["run", "status", "wall time (s)", "device", "threads", "updates", "reason"]
+    run_headers = ["run", "status", "wall time (s)", "device", "threads", "updates",
+                   "peak memory (MiB)", "reason"]
     run_rows = [[r["id"], r["status"], _fmt(r["wall_s"]), r["device"] or "-", r["threads"] or "-",
-                 r["updates"] or "-", r["reason"][:160]] for r in records]
-    run_bad = [[False, r["status"] != "finished"] + [False] * 5 for r in records]
+                 r["updates"] or "-", _fmt(r["peak_rss_MiB"]), r["reason"][:160]]
+                for r in records]
+    run_bad = [[False, r["status"] != "finished"] + [False] * 6 for r in records]
     dep = prov.get("dependencies", {})
     dep_rows = [[k, v] for k, v in dep.items()]
     mach = prov.get("machine", {})

@@ -117,6 +117,8 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
         (run_dir / "traceback.txt").write_text(traceback.format_exc())
         result.update(status="failed", reason=f"{type(e).__name__}: {e}")
     result["wall_s"] = time.time() - t0
+    import resource       # the worker's peak so far: an upper bound when it ran earlier runs
+    result["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     _write_json(run_dir / "result.json", result)
     return result
 
