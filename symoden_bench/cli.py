@@ -563,7 +563,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return args.func(args)
-    except (ValueError, RuntimeError, OSError) as e:
+    except (ValueError, RuntimeError, OSError, ArithmeticError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
 

@@ -97,6 +97,10 @@ def learned_controller(model, task, **law) -> EnergyShaping:
                          angular=tuple(task.sys.angular), **law)
 
 
+MAX_CTRL = 1e10
+"""MuJoCo's mjMAXVAL: a larger control is reset to zero by the simulator with only a warning."""
+
+
 @dataclass
 class ClosedLoop:
     """A controlled run: times t (N + 1,), states q, v (N + 1, nq), controls u (N, nu)."""
@@ -122,11 +126,20 @@ def run_closed_loop(system, controller, q0, v0, steps: int, dt: float, q_target,
         uk = controller(q[k:k + 1], v[k:k + 1])[0]
         if not np.all(np.isfinite(uk)):
             raise FloatingPointError(f"the controller gave a non-finite u = {uk} at step {k}")
+        if np.abs(uk).max() > MAX_CTRL:
+            # MuJoCo drops such a control with only a warning: the run would go on unforced
+            raise FloatingPointError(f"the controller diverged at step {k} (t = {k * dt:g} s): "
+                                     f"|u| = {np.abs(uk).max():.3g}, beyond the {MAX_CTRL:g} "
+                                     f"MuJoCo accepts")
         if u_limit is not None:
             uk = np.clip(uk, -u_limit, u_limit)
         u[k] = uk
         qs, vs = system.simulate(q[k:k + 1], v[k:k + 1], uk[None], 1, dt)
         q[k + 1], v[k + 1] = qs[0, 1], vs[0, 1]
+        if not (np.all(np.isfinite(q[k + 1])) and np.all(np.isfinite(v[k + 1]))):
+            raise FloatingPointError(f"the closed loop diverged at step {k} (t = {k * dt:g} s): "
+                                     f"the state became non-finite under |u| = "
+                                     f"{np.abs(uk).max():.3g}")
     t = dt * np.arange(steps + 1)
     err = q - np.asarray(q_target)
     err = np.where(np.asarray(system.angular, dtype=bool), wrap(err), err)

@@ -64,6 +64,9 @@ def test_bad_input():
     with pytest.raises(FloatingPointError, match="non-finite u"):
         control.run_closed_loop(s, lambda q, v: np.full((1, 1), np.nan), (0.1,), (0.0,), 5, 0.05,
                                 (np.pi,))
+    with pytest.raises(FloatingPointError, match="diverged at step 0"):   # MuJoCo would drop it
+        control.run_closed_loop(s, lambda q, v: np.full((1, 1), 1e12), (0.1,), (0.0,), 5, 0.05,
+                                (np.pi,))
 
 
 def test_actuator_limit_is_respected():
