@@ -82,7 +82,7 @@ def aggregate(records: list[dict]) -> list[dict]:
     split's mean error, and the mean per-trajectory std."""
     groups = defaultdict(list)
     for r in records:
-        if r["status"] == "finished":
+        if r["status"] == "finished" and "_metrics" in r:        # scored (evaluation not off)
             groups[(r["task"], r["family"], r["n_train"], r["tau"], r["epochs"])].append(r)
     out = []
     for (task, family, n, tau, epochs), rs in groups.items():
