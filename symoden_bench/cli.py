@@ -80,7 +80,7 @@ def _train(args) -> int:
           f"(batch: {c.batch}), lr {c.lr:g}, weight decay {c.weight_decay:g}, tau {c.tau}, "
           f"{c.solver}, {c.dtype}, {c.device}; run folder {out}")
     try:
-        run = train(c, out, progress=not args.quiet)
+        run = train(c, out, progress=not args.quiet, resume=args.resume)
     except Diverged as e:
         print(f"error: diverged: {e}", file=sys.stderr)
         return 1
@@ -439,6 +439,9 @@ def _parser() -> argparse.ArgumentParser:
                         "bfloat16 (faster on CPUs with AMX and on GPUs; weights stay float32)")
     t.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     t.add_argument("--out", metavar="DIR", help="run folder (default: runs/TASK-MODEL-nN-sSEED)")
+    t.add_argument("--resume", action="store_true",
+                   help="continue from the run folder's last checkpoint (every 10 epochs) when "
+                        "it holds one of the same config")
     t.add_argument("--no-evaluate", action="store_true", help="skip the evaluation")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_train)

@@ -9,8 +9,9 @@ Store layout (``RESULTS_DIR``)::
                           result.json (written last: finished / diverged / failed),
                           traceback.txt (a failed run's)
 
-A run is done when its ``result.json`` exists; `run_sweep` skips done runs and redoes any other
-(a half-finished run is cleared and started again). ``finished`` and ``diverged`` runs are kept;
+A run is done when its ``result.json`` exists; `run_sweep` skips done runs and redoes any other:
+a half-finished run continues from its last checkpoint (every 10 epochs), exactly as if it had
+not stopped, or starts again where it has none. ``finished`` and ``diverged`` runs are kept;
 ``failed`` ones (an exception, a killed worker) are retried by the next call. Every file is
 written atomically, so the report never reads a partial run.
 """
@@ -94,17 +95,26 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
 
     torch.set_num_threads(threads)
     run_dir = Path(run_dir)
-    if run_dir.exists():                      # a half-finished run: start it again, cleanly
-        shutil.rmtree(run_dir)
-    run_dir.mkdir(parents=True)
     s = RunSpec.from_dict(spec)
+    checkpoint = run_dir / "checkpoint.pt"
+    keep = checkpoint.exists() and (run_dir / "spec.json").exists() and \
+        json.loads((run_dir / "spec.json").read_text()) == spec
+    if run_dir.exists():             # a half-finished run: resumed from its checkpoint, if any
+        for p in run_dir.iterdir():
+            if not (keep and p.name in ("checkpoint.pt", "history.json")):
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+    run_dir.mkdir(parents=True, exist_ok=True)
     _write_json(run_dir / "spec.json", spec)
     _write_json(run_dir / "provenance.json", provenance.record(s.config.device))
     t0 = time.time()
     result = {"id": s.id, "started": t0}
     try:
         with open(run_dir / "log.txt", "w") as log:
-            run = train(s.config, run_dir, progress=False)
+            run = train(s.config, run_dir, progress=False, resume=keep)
+            if keep:
+                print(f"resumed from the checkpoint of epoch "
+                      f"{json.loads((run_dir / 'config.json').read_text()).get('resumed_at_epoch')}",
+                      file=log)
             print(f"trained: {run.history['loss'][-1]:.4g} final loss, "
                   f"{run.history['wall_s'][-1]:.1f} s", file=log)
             if s.evaluate:

@@ -191,14 +191,16 @@ def loss_fn(model, x0, target, u, dt, solver, fits):
 
 
 def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
-          save_every: int = 10, on_epoch=None) -> Run:
+          save_every: int = 10, on_epoch=None, resume: bool = False) -> Run:
     """Train one model and store the run in ``out_dir``: config.json, history.json, model.pt,
     status.json (``finished`` or ``diverged`` with the epoch and last finite loss). Every
     ``save_every`` epochs the history and a partial ``checkpoint.pt`` are written (atomically),
     so a long run shows its progress; ``model.pt`` appears only when the run finished. Raises
     `Diverged` after recording a diverged run. ``on_epoch(epoch, model, history)``, if given, is
     called after every epoch; a true return value ends the run there (``stopped_early`` in its
-    status)."""
+    status). ``resume``: continue from ``checkpoint.pt`` when the folder holds one of this
+    config (weights, optimizer, schedule, batch-order generator and history: the continued run
+    is the uninterrupted one; wall times count the time of both parts)."""
     c = config.resolved()
     task = tasks.get(c.task)
     if dataset is not None and (dataset.task.name, dataset.n_train, dataset.seed) != (
@@ -226,18 +228,30 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
             "dataset": ds.provenance(), "torch": torch.__version__,
             "threads": torch.get_num_threads(), "device": str(device),
             "platform": platform.platform()}
+    history = {"epoch": [], "loss": [], "wall_s": [], "lr": []}
+    first = 1
+    state = _read_checkpoint(out, c) if resume else None
+    if state is not None:
+        model.load_state_dict(state["state_dict"])
+        opt.load_state_dict(state["optimizer"])
+        if sched is not None:
+            sched.load_state_dict(state["scheduler"])
+        gen.set_state(state["generator"])
+        history = {k: list(v) for k, v in state["history"].items()}
+        first = state["epoch"] + 1
+        meta["resumed_at_epoch"] = state["epoch"]
     write_json(out / "config.json", meta)
     write_json(out / "status.json", {"status": "running"})
-    history = {"epoch": [], "loss": [], "wall_s": [], "lr": []}
     groups = torch.unique(group)
-    t_start = time.perf_counter()
+    t_start = time.perf_counter() - (history["wall_s"][-1] if history["wall_s"] else 0.0)
     bar = None
     if progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=c.epochs, desc=f"{c.model} on {task.id}", unit="epoch")
+        bar = tqdm(total=c.epochs, initial=first - 1, desc=f"{c.model} on {task.id}",
+                   unit="epoch")
     status, stopped = "finished", None
     try:
-        for epoch in range(1, c.epochs + 1):
+        for epoch in range(first, c.epochs + 1):
             if c.batch == "group" and fits == "trajectory":
                 order = groups[torch.randperm(len(groups), generator=gen)]
                 batches = [torch.nonzero(group == g).squeeze(-1) for g in order]
@@ -279,7 +293,8 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
                 break
             if epoch % save_every == 0 and epoch < c.epochs:    # results as they go
                 write_json(out / "history.json", history)
-                _save_model(model, out / "checkpoint.pt")          # partial: not model.pt
+                _save_checkpoint(out / "checkpoint.pt", c, epoch, model, opt, sched, gen,
+                                 history)                              # partial: not model.pt
     finally:
         if bar is not None:
             bar.close()
@@ -291,6 +306,36 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
                                      "final_loss": history["loss"][-1],
                                      "stopped_early": stopped})
     return Run(path=out, config=c, model=model, history=history, status=status)
+
+
+def _save_checkpoint(path: Path, c: TrainConfig, epoch, model, opt, sched, gen, history):
+    """Everything a resumed run needs, atomically (``torch.load(..., weights_only=True)``)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save({"config": dataclasses.asdict(c), "epoch": epoch, "spec": model.spec(),
+                    "state_dict": model.state_dict(), "optimizer": opt.state_dict(),
+                    "scheduler": sched.state_dict() if sched is not None else None,
+                    "generator": gen.get_state(), "history": history}, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _read_checkpoint(out: Path, c: TrainConfig):
+    """The checkpoint in ``out`` if it is this config's and readable, else None."""
+    path = out / "checkpoint.pt"
+    if not path.exists():
+        return None
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:                  # a torn or foreign file: start again
+        return None
+    if state.get("config") != dataclasses.asdict(c) or "optimizer" not in state:
+        return None
+    return state
 
 
 def load_run(path) -> Run:

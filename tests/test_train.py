@@ -167,3 +167,32 @@ def test_cosine_schedule_and_early_stop(tmp_path):
     assert (tmp_path / "b" / "model.pt").exists()
     with pytest.raises(ValueError, match="schedule must be one of"):
         TrainConfig(task="pendulum-embed", schedule="linear").resolved()
+
+
+def test_an_interrupted_run_resumes_exactly(tmp_path):
+    """Killed after epoch 15 (checkpoint at 10), resumed: the same weights and history as the
+    run that was never interrupted, to the last bit."""
+    config = TrainConfig(task="pendulum-embed", model="symoden", n_train=4, epochs=20,
+                         schedule="cosine", arch=SMALL["symoden"])
+    whole = train(config, tmp_path / "whole", progress=False)
+
+    def crash(epoch, model, history):
+        if epoch == 15:
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        train(config, tmp_path / "cut", progress=False, on_epoch=crash)
+    assert not (tmp_path / "cut" / "model.pt").exists()
+    again = train(config, tmp_path / "cut", progress=False, resume=True)
+    meta = json.loads((tmp_path / "cut" / "config.json").read_text())
+    assert meta["resumed_at_epoch"] == 10
+    assert again.history["loss"] == whole.history["loss"]
+    assert again.history["lr"] == whole.history["lr"]
+    for a, b in zip(whole.model.state_dict().values(), again.model.state_dict().values()):
+        assert torch.equal(a, b)
+    # a checkpoint of another config is not used
+    other = dataclasses.replace(config, lr=2e-3)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, tmp_path / "x", progress=False, on_epoch=crash)
+    fresh = train(other, tmp_path / "x", progress=False, resume=True)
+    assert "resumed_at_epoch" not in json.loads((tmp_path / "x" / "config.json").read_text())
+    assert len(fresh.history["epoch"]) == 20
