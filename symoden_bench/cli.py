@@ -392,6 +392,58 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
+    from symoden_bench import tasks
+    from symoden_bench import sweep
+    rn = sub.add_parser(
+        "run", help="run a benchmark preset (sweep of trainings), then write its report",
+        description="Expand a preset into runs (task x family x size x horizon x seed), train and "
+                    "score each into its own folder of the results store, resume where an earlier "
+                    "call stopped (finished runs are skipped), and write the report. Presets: "
+                    + ", ".join(sweep.names()) + " (or a path to a .toml file).")
+    rn.add_argument("preset", metavar="PRESET", help=f"one of {', '.join(sweep.names())}, or FILE.toml")
+    rn.add_argument("--out", metavar="DIR", help="results store (default: results/PRESET)")
+    rn.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="override a preset value, e.g. train.epochs=200 (repeatable)")
+    rn.add_argument("--tasks", metavar="A,B", help="only these tasks")
+    rn.add_argument("--models", metavar="A,B", help="only these families")
+    rn.add_argument("--seeds", metavar="0,1", help="these seeds")
+    rn.add_argument("--device", help="cpu or cuda (one run per GPU)")
+    rn.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="local process pool (default) or Ray (pip install 'symoden-bench[ray]')")
+    rn.add_argument("--address", help="Ray cluster address (default: start Ray locally)")
+    rn.add_argument("--workers", type=_count(1), help="runs at once (default: one per core)")
+    rn.add_argument("--threads", type=_count(1), help="torch threads per run (default: "
+                                                      "cores / workers)")
+    rn.add_argument("--no-report", action="store_true", help="do not write the report")
+    rn.add_argument("--quiet", action="store_true", help="no progress bars")
+    rn.set_defaults(func=_run)
+
+    rp = sub.add_parser("report", help="write the report of a results store",
+                        description="Tables beside the paper's numbers, figures, runs, "
+                                    "provenance: report.md, report.html (self-contained), "
+                                    "results.csv, results.json.")
+    rp.add_argument("results", metavar="RESULTS_DIR", help="a results store ('run' writes one)")
+    rp.add_argument("--out", metavar="DIR", help="report folder (default: RESULTS_DIR/report)")
+    rp.set_defaults(func=_report)
+
+    sc = sub.add_parser(
+        "score", help="score your own model or predictions on a task's frozen dataset",
+        description="Score a model that is not ours with the benchmark's metrics: a torch vector "
+                    "field f(x, u) -> dx/dt (--field MODULE:ATTR, a module instance, a class or a "
+                    "function named make that builds one), or a .npz of predicted trajectories "
+                    "(--predictions; format in symoden_bench.score). With --results the scores "
+                    "join a results store, beside our families in its report.")
+    sc.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK")
+    how = sc.add_mutually_exclusive_group(required=True)
+    how.add_argument("--predictions", metavar="FILE.npz", help="predicted trajectories")
+    how.add_argument("--field", metavar="MODULE:ATTR", help="an importable vector field")
+    sc.add_argument("--name", default="external", help="its name in the report")
+    sc.add_argument("--n-train", type=_count(1), default=64, metavar="N")
+    sc.add_argument("--data-seed", type=_count(0), default=0)
+    sc.add_argument("--results", metavar="DIR", help="add the scores to this results store")
+    sc.set_defaults(func=_score)
+
+
     d = sub.add_parser(
         "data", help="generate (or read from the cache) the datasets of the paper's tasks",
         description="Generate the train / test / prediction sets of each task with MuJoCo's RK4, "
@@ -473,56 +525,6 @@ def _parser() -> argparse.ArgumentParser:
                    help="in the video, the learned model's open-loop prediction as a ghost")
     c.add_argument("--plot", metavar="FILE", help="write the states and controls (.png)")
     c.set_defaults(func=_control)
-
-    from symoden_bench import sweep
-    rn = sub.add_parser(
-        "run", help="run a benchmark preset (sweep of trainings), then write its report",
-        description="Expand a preset into runs (task x family x size x horizon x seed), train and "
-                    "score each into its own folder of the results store, resume where an earlier "
-                    "call stopped (finished runs are skipped), and write the report. Presets: "
-                    + ", ".join(sweep.names()) + " (or a path to a .toml file).")
-    rn.add_argument("preset", metavar="PRESET", help=f"one of {', '.join(sweep.names())}, or FILE.toml")
-    rn.add_argument("--out", metavar="DIR", help="results store (default: results/PRESET)")
-    rn.add_argument("--set", action="append", metavar="KEY=VALUE",
-                    help="override a preset value, e.g. train.epochs=200 (repeatable)")
-    rn.add_argument("--tasks", metavar="A,B", help="only these tasks")
-    rn.add_argument("--models", metavar="A,B", help="only these families")
-    rn.add_argument("--seeds", metavar="0,1", help="these seeds")
-    rn.add_argument("--device", help="cpu or cuda (one run per GPU)")
-    rn.add_argument("--backend", choices=("local", "ray"), default="local",
-                    help="local process pool (default) or Ray (pip install 'symoden-bench[ray]')")
-    rn.add_argument("--address", help="Ray cluster address (default: start Ray locally)")
-    rn.add_argument("--workers", type=_count(1), help="runs at once (default: one per core)")
-    rn.add_argument("--threads", type=_count(1), help="torch threads per run (default: "
-                                                      "cores / workers)")
-    rn.add_argument("--no-report", action="store_true", help="do not write the report")
-    rn.add_argument("--quiet", action="store_true", help="no progress bars")
-    rn.set_defaults(func=_run)
-
-    rp = sub.add_parser("report", help="write the report of a results store",
-                        description="Tables beside the paper's numbers, figures, runs, "
-                                    "provenance: report.md, report.html (self-contained), "
-                                    "results.csv, results.json.")
-    rp.add_argument("results", metavar="RESULTS_DIR", help="a results store ('run' writes one)")
-    rp.add_argument("--out", metavar="DIR", help="report folder (default: RESULTS_DIR/report)")
-    rp.set_defaults(func=_report)
-
-    sc = sub.add_parser(
-        "score", help="score your own model or predictions on a task's frozen dataset",
-        description="Score a model that is not ours with the benchmark's metrics: a torch vector "
-                    "field f(x, u) -> dx/dt (--field MODULE:ATTR, a module instance, a class or a "
-                    "function named make that builds one), or a .npz of predicted trajectories "
-                    "(--predictions; format in symoden_bench.score). With --results the scores "
-                    "join a results store, beside our families in its report.")
-    sc.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK")
-    how = sc.add_mutually_exclusive_group(required=True)
-    how.add_argument("--predictions", metavar="FILE.npz", help="predicted trajectories")
-    how.add_argument("--field", metavar="MODULE:ATTR", help="an importable vector field")
-    sc.add_argument("--name", default="external", help="its name in the report")
-    sc.add_argument("--n-train", type=_count(1), default=64, metavar="N")
-    sc.add_argument("--data-seed", type=_count(0), default=0)
-    sc.add_argument("--results", metavar="DIR", help="add the scores to this results store")
-    sc.set_defaults(func=_score)
 
     b = sub.add_parser(
         "bench", help="speed benchmarks (pytest-benchmark), printed as a readable table",

@@ -205,7 +205,7 @@ class PhaseSpaceField(VectorField):
         y, s = self.geometry.split(x)
         if self.geometry.kind == "qp":
             return s
-        return torch.linalg.solve(self.M_inv_net(y), s.unsqueeze(-1)).squeeze(-1)
+        return _solve(self.M_inv_net(y), s)
 
 
 def _solve(A, b):
