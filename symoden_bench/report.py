@@ -18,6 +18,7 @@ import csv
 import html
 import json
 import math
+import re
 from collections import defaultdict
 from pathlib import Path
 
@@ -365,7 +366,9 @@ def write(store, out_dir=None) -> Path:
         return "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode()
     figs_html = "".join(f'<figure><img src="{img(p)}" alt="{html.escape(c)}">'
                         f"<figcaption>{html.escape(c)}</figcaption></figure>" for c, p in figures)
-    body = [f"<h1>symoden-bench report</h1><p>{html.escape(intro).replace('**worse**', '<b>worse</b>')}</p>",
+    intro_html = re.sub(r"`([^`]*)`", r"<code>\1</code>",
+                        html.escape(intro).replace("**worse**", "<b>worse</b>"))
+    body = [f"<h1>symoden-bench report</h1><p>{intro_html}</p>",
             "<h2>The appendix table, beside the paper's</h2>",
             _table_html(t_headers, t_rows, t_worse),
             "<p>Settings behind each cell:</p><ul>"
