@@ -37,6 +37,7 @@ import numpy as np
 
 from symoden_bench import systems
 from symoden_bench.tasks import Task
+from symoden_bench._io import publish
 
 FORMAT = 1
 """Version of the generation procedure and file layout; bump it when either changes."""
@@ -254,7 +255,7 @@ def _write(path: Path, ds: Dataset) -> None:
         try:
             with os.fdopen(fd, "wb") as f:
                 np.savez(f, **arrays)
-            os.replace(tmp, path)
+            publish(tmp, path)
         except BaseException:
             os.unlink(tmp)
             raise

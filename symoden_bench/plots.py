@@ -9,6 +9,8 @@ import os
 import tempfile
 from pathlib import Path
 
+from symoden_bench._io import publish
+
 
 def evaluation_figure(m: dict, path, title: str = "") -> Path:
     """Write the figure of metrics ``m`` (as `symoden_bench.metrics.evaluate` returns) to
@@ -139,7 +141,7 @@ def _save(fig, path) -> Path:
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
+        publish(tmp, path)
     finally:
         plt.close(fig)
         if os.path.exists(tmp):

@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from symoden_bench._gl import RenderError, hint
+from symoden_bench._io import publish
 
 GHOST_ALPHA = 0.3
 
@@ -99,7 +100,7 @@ def write_video(path, video: np.ndarray, fps: float = 20.0) -> Path:
         with imageio.get_writer(tmp, **options) as writer:    # closed (ffmpeg ended) on error too
             for f in video:
                 writer.append_data(np.asarray(f, dtype=np.uint8))
-        os.replace(tmp, path)
+        publish(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -29,6 +29,7 @@ import torch
 
 from symoden_bench import data, models, tasks
 from symoden_bench.solvers import FIXED_STEP, odeint
+from symoden_bench._io import publish
 
 # the weights' dtype; "bfloat16" is mixed precision: float32 weights, optimizer and loss, matrix
 # products in bfloat16 under autocast (AMX units run them ~4-8x faster than float32 here)
@@ -145,7 +146,7 @@ def write_json(path: Path, obj) -> None:
     try:
         with os.fdopen(fd, "w") as f:
             json.dump(obj, f, indent=1)
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -157,7 +158,7 @@ def _save_model(model, path: Path) -> None:
     os.close(fd)
     try:
         models.save(model, tmp)
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -317,7 +318,7 @@ def _save_checkpoint(path: Path, c: TrainConfig, epoch, model, opt, sched, gen, 
                     "state_dict": model.state_dict(), "optimizer": opt.state_dict(),
                     "scheduler": sched.state_dict() if sched is not None else None,
                     "generator": gen.get_state(), "history": history}, tmp)
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)

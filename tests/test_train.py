@@ -196,3 +196,18 @@ def test_an_interrupted_run_resumes_exactly(tmp_path):
     fresh = train(other, tmp_path / "x", progress=False, resume=True)
     assert "resumed_at_epoch" not in json.loads((tmp_path / "x" / "config.json").read_text())
     assert len(fresh.history["epoch"]) == 20
+
+
+def test_results_are_readable_by_others(tmp_path):
+    """Atomic writes go through private temporary files; what they publish has the usual
+    permissions (here: umask 022 -> 0644), not mkstemp's 0600."""
+    import os
+    import stat
+    old = os.umask(0o022)
+    try:
+        train(TrainConfig(task="pendulum-embed", model="naive", n_train=4, epochs=1,
+                          arch=SMALL["naive"]), tmp_path, progress=False)
+    finally:
+        os.umask(old)
+    for name in ("config.json", "history.json", "status.json", "model.pt"):
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o644, name
