@@ -34,6 +34,7 @@ from pathlib import Path
 
 from symoden_bench import __version__
 from symoden_bench.sweep import Preset, RunSpec
+from symoden_bench.train import write_json
 
 STORE_FORMAT = 1
 TERMINAL = ("finished", "diverged")
@@ -45,11 +46,6 @@ class StoreError(ValueError):
 
 def cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-
-
-def _write_json(path: Path, obj) -> None:
-    from symoden_bench.train import write_json
-    write_json(path, obj)
 
 
 def open_store(out, create: bool = True) -> Path:
@@ -73,7 +69,7 @@ def open_store(out, create: bool = True) -> Path:
         raise StoreError(f"{out} exists and is not a symoden-bench results folder (no "
                          f"store.json); choose an empty or new folder")
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    _write_json(meta, {"format": STORE_FORMAT, "version": __version__, "sweeps": []})
+    write_json(meta, {"format": STORE_FORMAT, "version": __version__, "sweeps": []})
     return out
 
 
@@ -104,8 +100,8 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
             if not (keep and p.name in ("checkpoint.pt", "history.json")):
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
     run_dir.mkdir(parents=True, exist_ok=True)
-    _write_json(run_dir / "spec.json", spec)
-    _write_json(run_dir / "provenance.json", provenance.record(s.config.device))
+    write_json(run_dir / "spec.json", spec)
+    write_json(run_dir / "provenance.json", provenance.record(s.config.device))
     t0 = time.time()
     result = {"id": s.id, "started": t0}
     try:
@@ -129,7 +125,7 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
     result["wall_s"] = time.time() - t0
     import resource       # the worker's peak so far: an upper bound when it ran earlier runs
     result["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    _write_json(run_dir / "result.json", result)
+    write_json(run_dir / "result.json", result)
     return result
 
 
@@ -198,7 +194,7 @@ def _run_sweep(preset, out, backend, workers, threads, address, progress, t_star
     info["sweeps"].append({"preset": preset.name, "source": preset.source,
                            "spec": preset.to_dict(), "runs": [s.id for s in specs],
                            "backend": backend, "started": time.time()})
-    _write_json(out / "store.json", info)
+    write_json(out / "store.json", info)
 
     summary = Summary(total=len(specs))
     todo = []

@@ -17,9 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import platform
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +27,7 @@ import torch
 
 from symoden_bench import data, models, tasks
 from symoden_bench.solvers import FIXED_STEP, odeint
-from symoden_bench._io import publish
+from symoden_bench._io import atomic_path
 
 # the weights' dtype; "bfloat16" is mixed precision: float32 weights, optimizer and loss, matrix
 # products in bfloat16 under autocast (AMX units run them ~4-8x faster than float32 here)
@@ -141,28 +139,13 @@ class Run:
 
 def write_json(path: Path, obj) -> None:
     """Write JSON atomically (a temporary file renamed into place)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1)
-        publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
+        json.dump(obj, f, indent=1)
 
 
 def _save_model(model, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         models.save(model, tmp)
-        publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def training_batches(config: TrainConfig, ds: data.Dataset):
@@ -311,18 +294,11 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
 
 def _save_checkpoint(path: Path, c: TrainConfig, epoch, model, opt, sched, gen, history):
     """Everything a resumed run needs, atomically (``torch.load(..., weights_only=True)``)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         torch.save({"config": dataclasses.asdict(c), "epoch": epoch, "spec": model.spec(),
                     "state_dict": model.state_dict(), "optimizer": opt.state_dict(),
                     "scheduler": sched.state_dict() if sched is not None else None,
                     "generator": gen.get_state(), "history": history}, tmp)
-        publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _read_checkpoint(out: Path, c: TrainConfig):

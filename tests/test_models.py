@@ -165,22 +165,12 @@ def test_gradients_reach_every_parameter(family, rng):
         assert p.grad is not None and p.grad.abs().sum() > 0, pname
 
 
-class _Opaque(torch.nn.Module):
-    """A network seen only through its forward pass: hides `linearize`, so the vector field
-    falls back to autograd (create_graph) for the input derivatives."""
-
-    def __init__(self, net):
-        super().__init__()
-        self.net = net
-
-    def forward(self, y):
-        return self.net(y)
-
-
 def _hide_closed_forms(model):
+    """Each network seen only through its forward pass (no `linearize`): the vector field then
+    falls back to autograd (create_graph) for the input derivatives."""
     for name, child in list(model.named_children()):
         if hasattr(child, "linearize"):
-            setattr(model, name, _Opaque(child))
+            setattr(model, name, _Fn(child))
     return model
 
 
