@@ -69,7 +69,8 @@ def _train(args) -> int:
                          tau=args.tau, epochs=args.epochs, batch=args.batch,
                          schedule=args.schedule, lr=args.lr,
                          weight_decay=args.weight_decay, solver=args.solver,
-                         dtype="float64" if args.float64 else args.precision, device=args.device)
+                         dtype="float64" if args.float64 else args.precision, device=args.device,
+                         compile=args.compile)
     try:
         c = config.resolved()
     except KeyError as e:
@@ -78,7 +79,8 @@ def _train(args) -> int:
     out = args.out or f"runs/{c.task}-{c.model}-n{c.n_train}-s{c.seed}"
     print(f"training {c.model} on {c.task}: {c.epochs} epochs = {c.updates} Adam updates "
           f"(batch: {c.batch}), lr {c.lr:g}, weight decay {c.weight_decay:g}, tau {c.tau}, "
-          f"{c.solver}, {c.dtype}, {c.device}; run folder {out}")
+          f"{c.solver}, {c.dtype}{', compiled' if c.compile else ''}, {c.device}; "
+          f"run folder {out}")
     try:
         run = train(c, out, progress=not args.quiet, resume=args.resume)
     except Diverged as e:
@@ -343,8 +345,7 @@ def _bench(args) -> int:
                 cmd.append(f"--benchmark-compare-fail={args.fail_on}")
         if args.k:
             cmd += ["-k", args.k]
-        if "convergence" in chosen:                  # slow-marked: hours on a CPU
-            cmd += ["-m", "slow or not slow"]
+        cmd += ["-m", "slow or not slow"]            # the slow-marked ones too (compiled)
         try:
             import pygal  # noqa: F401
             cmd.append(f"--benchmark-histogram={storage / 'histogram'}")
@@ -487,8 +488,12 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--solver", default="rk4", help="ODE method: rk4 (classic, default), dopri5, ...")
     t.add_argument("--float64", action="store_true", help="train in float64 (default: float32)")
     t.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
-                   help="float32 (default) or bfloat16: mixed precision, matrix products in "
-                        "bfloat16 (faster on CPUs with AMX and on GPUs; weights stay float32)")
+                   help="float32 (default) or bfloat16: mixed precision, the hidden layers' "
+                        "matrix products in bfloat16, all else float32 (faster on CPUs with "
+                        "AMX and on GPUs)")
+    t.add_argument("--compile", action="store_true",
+                   help="train through torch.compile of the vector field (faster per update "
+                        "after a one-off compilation of ~15-30 s; needs a C++ compiler on CPU)")
     t.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     t.add_argument("--out", metavar="DIR", help="run folder (default: runs/TASK-MODEL-nN-sSEED)")
     t.add_argument("--resume", action="store_true",

@@ -25,9 +25,21 @@ class Linearized:
         self.out, self.jvp, self.vjp = out, jvp, vjp
 
 
+# matrix products with both sides at least this wide run in `MLP.compute_dtype`; the thin
+# input and output layers (2-6 inputs, 1-3 outputs) stay in the weights' dtype
+_WIDE = 16
+
+
 class MLP(nn.Module):
     """tanh MLP ``in_dim -> hidden... -> out_dim`` (no activation on the output); weights
-    orthogonal, biases zero."""
+    orthogonal, biases zero.
+
+    ``compute_dtype`` (default None: the weights' own) is the dtype of the products of the wide
+    (hidden-to-hidden) layers: ``torch.bfloat16`` is mixed precision, each such product taking
+    its operands in bfloat16 and returning float32, while weights, biases, tanh and every other
+    operation stay float32 (set it on a whole model with `set_compute_dtype`)."""
+
+    compute_dtype: torch.dtype | None = None
 
     def __init__(self, in_dim: int, hidden: tuple[int, ...], out_dim: int, gain: float = 1.0):
         super().__init__()
@@ -37,30 +49,43 @@ class MLP(nn.Module):
             nn.init.orthogonal_(layer.weight, gain=gain)
             nn.init.zeros_(layer.bias)
 
+    def _mm(self, a: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
+        """a @ W, in compute_dtype where both of W's sides are wide."""
+        low = self.compute_dtype
+        if low is None or low == W.dtype or min(W.shape) < _WIDE:
+            return a @ W
+        return (a.to(low) @ W.to(low)).to(W.dtype)
+
+    def _affine(self, layer: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+        if self.compute_dtype is None:
+            return layer(x)
+        return self._mm(x, layer.weight.T) + layer.bias
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for layer in self.layers[:-1]:
-            x = torch.tanh(layer(x))
-        return self.layers[-1](x)
+            x = torch.tanh(self._affine(layer, x))
+        return self._affine(self.layers[-1], x)
 
     def linearize(self, x: torch.Tensor) -> Linearized:
         """The network at x (B, in_dim) with its closed-form input derivatives: tanh' = 1 - tanh^2
         at each hidden layer, kept from the forward pass."""
         slopes = []
         for layer in self.layers[:-1]:
-            x = torch.tanh(layer(x))
+            x = torch.tanh(self._affine(layer, x))
             slopes.append(1 - x * x)
-        out = self.layers[-1](x)
+        out = self._affine(self.layers[-1], x)
         weights = [layer.weight for layer in self.layers]
+        mm = self._mm
 
         def jvp(xdot):
             for W, s in zip(weights[:-1], slopes):
-                xdot = s * (xdot @ W.T)
-            return xdot @ weights[-1].T
+                xdot = s * mm(xdot, W.T)
+            return mm(xdot, weights[-1].T)
 
         def vjp(cot):
-            g = cot @ weights[-1]
+            g = mm(cot, weights[-1])
             for W, s in zip(reversed(weights[:-1]), reversed(slopes)):
-                g = (g * s) @ W
+                g = mm(g * s, W)
             return g
         return Linearized(out, jvp, vjp)
 
@@ -117,6 +142,13 @@ class PositiveDefinite(nn.Module):
             dL = (C + C.transpose(-1, -2)) @ L
             return net.vjp(dL[..., self.rows, self.cols])
         return Linearized(A, jvp, vjp)
+
+
+def set_compute_dtype(module: nn.Module, dtype: torch.dtype | None) -> None:
+    """Set `MLP.compute_dtype` on every MLP inside ``module`` (None: back to the weights')."""
+    for m in module.modules():
+        if isinstance(m, MLP):
+            m.compute_dtype = dtype
 
 
 def _scatter_tril(entries, d, rows, cols):

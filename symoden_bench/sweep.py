@@ -47,7 +47,8 @@ PRESET_DIR = Path(__file__).resolve().parent / "presets"
 _SWEEP_KEYS = {"description": str, "tasks": (str, list), "models": (str, list), "seeds": list,
                "n_train": list, "tau": list, "data_seed": int}
 _TRAIN_KEYS = {"epochs": int, "batch": (str, int), "schedule": str, "lr": (float, int),
-               "weight_decay": (float, int), "solver": str, "dtype": str, "device": str}
+               "weight_decay": (float, int), "solver": str, "dtype": str, "device": str,
+               "compile": bool}
 _EVALUATE_KEYS = {"enabled": bool}
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import platform
 import time
 from dataclasses import dataclass, field
@@ -26,11 +27,13 @@ import numpy as np
 import torch
 
 from symoden_bench import data, models, tasks
+from symoden_bench.nn import set_compute_dtype
 from symoden_bench.solvers import FIXED_STEP, odeint
 from symoden_bench._io import atomic_path
 
-# the weights' dtype; "bfloat16" is mixed precision: float32 weights, optimizer and loss, matrix
-# products in bfloat16 under autocast (AMX units run them ~4-8x faster than float32 here)
+# the weights' dtype; "bfloat16" is mixed precision: float32 weights, activations, optimizer and
+# loss, the hidden layers' matrix products in bfloat16 (`symoden_bench.nn.MLP.compute_dtype`;
+# AMX units run them ~6x faster than float32 here)
 _DTYPES = {"float32": torch.float32, "float64": torch.float64, "bfloat16": torch.float32}
 SCHEDULES = ("constant", "cosine")
 
@@ -42,8 +45,11 @@ class TrainConfig:
     lr, weight_decay: None takes the paper's per-task value (lr 1e-3 on tasks 1, 2 and 1e-4 on
     3-6; weight decay 1e-4, 5e-5 on the acrobots). batch: ``"group"``, ``"full"`` or a size.
     schedule: ``"constant"`` (the paper's) or ``"cosine"`` (lr decays to lr / 100 over the run,
-    by update). dtype: ``"float32"``, ``"float64"``, or ``"bfloat16"``: mixed precision (float32
-    weights, matrix products in bfloat16; evaluation stays float32). arch: overrides of the family's preset widths, e.g. ``{"V": [64, 64]}``.
+    by update). dtype: ``"float32"``, ``"float64"``, or ``"bfloat16"``: mixed precision (the
+    hidden layers' matrix products in bfloat16, all else float32; evaluation is float32).
+    compile: train through ``torch.compile`` of the vector field (fuses its elementwise work; a
+    one-off compilation of ~15-30 s on a CPU, which needs a C++ compiler). arch: overrides of the
+    family's preset widths, e.g. ``{"V": [64, 64]}``.
     """
 
     task: str = "pendulum-embed"
@@ -60,6 +66,7 @@ class TrainConfig:
     solver: str = "rk4"
     dtype: str = "float32"
     device: str = "cpu"
+    compile: bool = False
     arch: dict = field(default_factory=dict)
 
     def resolved(self) -> "TrainConfig":
@@ -96,6 +103,11 @@ class TrainConfig:
                                                            "dopri8"):
             problems.append(f"solver must be one of {', '.join([*FIXED_STEP, 'dopri5'])}, "
                             f"got {c.solver!r}")
+        if not isinstance(c.compile, bool):
+            problems.append(f"compile must be true or false, got {c.compile!r}")
+        elif c.compile and c.device == "cpu" and not _cpp_compiler():
+            problems.append("compile = true needs a C++ compiler for torch.compile on a CPU "
+                            "(none found: install one, e.g. apt-get install -y g++, or set CXX)")
         if c.device.startswith("cuda") and not torch.cuda.is_available():
             problems.append(f"device {c.device!r} asked for, but CUDA is not available")
         if problems:
@@ -120,6 +132,13 @@ class TrainConfig:
     def updates(self) -> int:
         """The optimisation budget: Adam updates in the whole run."""
         return self.epochs * self.updates_per_epoch()
+
+
+def _cpp_compiler() -> str | None:
+    """The C++ compiler torch.compile's CPU backend would call, if one is installed."""
+    import shutil
+    names = [os.environ["CXX"]] if os.environ.get("CXX") else ["g++", "clang++", "c++"]
+    return next((shutil.which(n) for n in names if shutil.which(n)), None)
 
 
 class Diverged(RuntimeError):
@@ -227,6 +246,10 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
     write_json(out / "config.json", meta)
     write_json(out / "status.json", {"status": "running"})
     groups = torch.unique(group)
+    # the model the loss runs: mixed precision and compilation apply to training only
+    compute = torch.bfloat16 if c.dtype == "bfloat16" else None
+    set_compute_dtype(model, compute)
+    fit_model = torch.compile(model, dynamic=False) if c.compile else model
     t_start = time.perf_counter() - (history["wall_s"][-1] if history["wall_s"] else 0.0)
     bar = None
     if progress:
@@ -247,9 +270,7 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
             losses = []
             for idx in batches:
                 idx = idx.to(device)
-                with torch.autocast(device.type, dtype=torch.bfloat16,
-                                    enabled=c.dtype == "bfloat16"):
-                    loss = loss_fn(model, x0[idx], target[idx], u[idx], task.dt, c.solver, fits)
+                loss = loss_fn(fit_model, x0[idx], target[idx], u[idx], task.dt, c.solver, fits)
                 value = loss.item()
                 if not math.isfinite(value):
                     last = history["loss"][-1] if history["loss"] else None
@@ -272,14 +293,19 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(loss=f"{history['loss'][-1]:.3g}")
-            if on_epoch is not None and on_epoch(epoch, model, history):
-                stopped = epoch
-                break
+            if on_epoch is not None:
+                set_compute_dtype(model, None)          # the hook sees the float32 model
+                stop = on_epoch(epoch, model, history)
+                set_compute_dtype(model, compute)
+                if stop:
+                    stopped = epoch
+                    break
             if epoch % save_every == 0 and epoch < c.epochs:    # results as they go
                 write_json(out / "history.json", history)
                 _save_checkpoint(out / "checkpoint.pt", c, epoch, model, opt, sched, gen,
                                  history)                              # partial: not model.pt
     finally:
+        set_compute_dtype(model, None)
         if bar is not None:
             bar.close()
         write_json(out / "history.json", history)
@@ -310,7 +336,9 @@ def _read_checkpoint(out: Path, c: TrainConfig):
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception:                  # a torn or foreign file: start again
         return None
-    if state.get("config") != dataclasses.asdict(c) or "optimizer" not in state:
+    # keys a later version added take their defaults, so its checkpoints stay resumable
+    stored = {**dataclasses.asdict(TrainConfig()), **state.get("config", {})}
+    if stored != dataclasses.asdict(c) or "optimizer" not in state:
         return None
     return state
 

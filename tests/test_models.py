@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from symoden_bench import models, tasks
 from symoden_bench.field import Geometry
-from symoden_bench.nn import PositiveDefinite
+from symoden_bench.nn import PositiveDefinite, set_compute_dtype
 from symoden_bench.solvers import odeint
 
 # REFERENCE.md, appendix A: parameters in millions, by paper task and family
@@ -203,3 +203,40 @@ def test_closed_form_derivatives_are_autograds(family, name, rng):
     assert torch.allclose(f1, f2, rtol=1e-10, atol=1e-12)
     assert (g1 - g2).norm() <= 1e-10 * g2.norm()
     assert g2.norm() > 0
+
+
+# measured (relative norms, field / gradient): symoden 0.009 / 0.012, geometric 0.010 / 0.010,
+# naive 0.003 / 0.003, unstructured 0.008 / 0.080 (its loss gradient passes through dH/dz, the
+# 500-wide H network's backward in bfloat16, twice)
+GRAD_BF16 = {"unstructured": 0.12}
+
+
+@pytest.mark.parametrize("family", [f for f in models.names()
+                                    if models.supports(f, tasks.get("cartpole"))])
+def test_mixed_precision_is_float32_to_bfloat16_precision(family, rng):
+    """With the hidden layers' products in bfloat16 (`set_compute_dtype`), the vector field and
+    the parameter gradient of a loss stay within a few bfloat16 roundings (2^-8 = 0.4% each) of
+    float32's, and are not float32's (the low precision is really used); None restores float32
+    to the bit."""
+    task = tasks.get("cartpole")
+    torch.manual_seed(1)
+    model = _scramble(models.build(family, task))
+    q0, v0 = task.sample_initial(rng, 64)
+    x = task.observe(torch.tensor(q0), torch.tensor(v0)).float()
+    u = torch.tensor(rng.uniform(-2, 2, (64, task.nu))).float()
+
+    def field_and_grad():
+        model.zero_grad()
+        f = model(x, u)
+        f.pow(2).sum().backward()
+        return f.detach(), torch.cat([p.grad.flatten() for p in model.parameters()
+                                      if p.grad is not None])
+    f32, g32 = field_and_grad()
+    set_compute_dtype(model, torch.bfloat16)
+    f16, g16 = field_and_grad()
+    set_compute_dtype(model, None)
+    f32_again, g32_again = field_and_grad()
+    assert not torch.equal(f16, f32)
+    assert (f16 - f32).norm() <= 2e-2 * f32.norm()
+    assert (g16 - g32).norm() <= GRAD_BF16.get(family, 3e-2) * g32.norm()
+    assert torch.equal(f32_again, f32) and torch.equal(g32_again, g32)

@@ -10,6 +10,7 @@ import torch
 
 from symoden_bench import data, metrics, models, tasks
 from symoden_bench.cli import main
+from symoden_bench.nn import MLP
 from symoden_bench.train import Diverged, TrainConfig, load_run, train
 from tests.test_models import true_symoden
 
@@ -112,6 +113,7 @@ def test_budget_in_updates():
     (dict(epochs=0), ValueError, "epochs must be an integer >= 1"),
     (dict(batch="half"), ValueError, "batch must be 'group', 'full' or a positive size"),
     (dict(dtype="float16"), ValueError, "dtype must be one of float32, float64, bfloat16"),
+    (dict(compile="yes"), ValueError, "compile must be true or false"),
 ])
 def test_bad_config_fails_before_work(kwargs, error, match, tmp_path):
     with pytest.raises(error, match=match):
@@ -211,3 +213,38 @@ def test_results_are_readable_by_others(tmp_path):
         os.umask(old)
     for name in ("config.json", "history.json", "status.json", "model.pt"):
         assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o644, name
+
+
+def test_compile_without_a_cpp_compiler_is_refused(tmp_path, monkeypatch):
+    monkeypatch.setenv("CXX", "no-such-c++-compiler")
+    with pytest.raises(ValueError, match="needs a C.. compiler.*apt-get install -y g"):
+        train(TrainConfig(compile=True), tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
+
+
+def test_mixed_precision_trains_like_float32(tmp_path):
+    """dtype = "bfloat16" (the hidden layers' products in bfloat16, all else float32): the loss
+    follows float32's within bfloat16's precision, is not float32's to the bit (the low
+    precision is really used), learns, and the stored model computes in float32 again."""
+    config = TrainConfig(task="pendulum-embed", model="symoden", n_train=8, epochs=20,
+                         batch="full", lr=3e-3, arch=SMALL["symoden"])
+    f32 = train(config, tmp_path / "f32", progress=False)
+    bf16 = train(dataclasses.replace(config, dtype="bfloat16"), tmp_path / "bf16",
+                 progress=False)
+    a, b = np.array(f32.history["loss"]), np.array(bf16.history["loss"])
+    assert not np.array_equal(a, b)
+    np.testing.assert_allclose(b, a, rtol=0.05)
+    assert b[-1] < b[0] / 2
+    assert all(m.compute_dtype is None for m in bf16.model.modules() if isinstance(m, MLP))
+
+
+def test_compiled_training_is_eager_training(tmp_path):
+    """compile = true runs the same function through torch.compile: the same losses to float32
+    round-off (fused kernels sum in another order)."""
+    config = TrainConfig(task="pendulum-embed", model="symoden", n_train=4, epochs=2,
+                         arch=SMALL["symoden"])
+    eager = train(config, tmp_path / "eager", progress=False)
+    compiled = train(dataclasses.replace(config, compile=True), tmp_path / "compiled",
+                     progress=False)
+    np.testing.assert_allclose(compiled.history["loss"], eager.history["loss"], rtol=1e-5)
+    assert json.loads((tmp_path / "compiled" / "config.json").read_text())["config"]["compile"]

@@ -4,7 +4,8 @@ conditions, tau = 3, one Adam update per control group, float32):
 
 - ``fast-paper``: our training at the paper's settings (constant lr 1e-3);
 - ``fast-tuned``: lr 5e-3 with the cosine schedule (``schedule = "cosine"``) over the 1000
-  epochs; ``fast-tuned-bf16`` the same in mixed precision (``dtype = "bfloat16"``);
+  epochs; ``fast-tuned-bf16`` the same in mixed precision (``dtype = "bfloat16"``), and
+  ``fast-tuned-bf16-compiled`` also through ``torch.compile`` (its compilation counted);
 - ``reference``: the paper's public code's method (`reference.py`: create_graph, n^2 autograd
   calls, torchdiffeq's adjoint RK4) at the paper's settings, capped at its 1000 epochs.
 
@@ -34,7 +35,9 @@ def _test_error(model, ds):
 
 
 FAST = {"fast-paper": {}, "fast-tuned": {"lr": 5e-3, "schedule": "cosine"},
-        "fast-tuned-bf16": {"lr": 5e-3, "schedule": "cosine", "dtype": "bfloat16"}}
+        "fast-tuned-bf16": {"lr": 5e-3, "schedule": "cosine", "dtype": "bfloat16"},
+        "fast-tuned-bf16-compiled": {"lr": 5e-3, "schedule": "cosine", "dtype": "bfloat16",
+                                     "compile": True}}
 
 
 def _fast(settings, tmp_path, ds):

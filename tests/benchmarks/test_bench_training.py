@@ -5,6 +5,11 @@ table's parentheses give each row's time relative to the fastest of its group.
 
     pytest tests/benchmarks/test_bench_training.py --benchmark-enable --benchmark-only
 
+Fast-path variants: ``fast`` (float32), ``fast-bf16`` (mixed precision: the hidden layers'
+matrix products in bfloat16, as ``TrainConfig(dtype="bfloat16")``), and both through
+``torch.compile`` (``-compiled``, as ``compile=True``; slow-marked, since each compiles for 15-30
+s in its warm-up round; ``symoden-bench bench`` runs them).
+
 ``extra_info``: window-steps per update (windows x tau), the loss, the peak resident memory, and
 the FLOPs of one update (counted by torch's FlopCounterMode on the fast path; the reference
 computes the same function with more work, so the same count gives its useful FLOP/s). The
@@ -22,11 +27,15 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from symoden_bench import data, models, tasks
+from symoden_bench.nn import set_compute_dtype
 from symoden_bench.train import TrainConfig, loss_fn, training_batches
 from tests.benchmarks.reference import ReferenceField, reference_loss
 
 TASKS = ("pendulum-embed", "cartpole")
-METHODS = ("fast", "fast-bf16", "reference", "reference-no-adjoint")
+# compiling takes 15-30 s per model: those two are slow-marked, run by `symoden-bench bench`
+METHODS = ("fast", "fast-bf16", pytest.param("fast-compiled", marks=pytest.mark.slow),
+           pytest.param("fast-bf16-compiled", marks=pytest.mark.slow), "reference",
+           "reference-no-adjoint")
 
 
 def _group(name, dtype, group=1):
@@ -41,13 +50,17 @@ def _group(name, dtype, group=1):
     return task, model, x0[idx].to(dtype), target[idx].to(dtype), u[idx].to(dtype)
 
 
-def _loss(method, task, model, x0, target, u):
-    if method == "fast":
-        return loss_fn(model, x0, target, u, task.dt, "rk4", "trajectory")
-    if method == "fast-bf16":          # mixed precision, as TrainConfig(dtype="bfloat16")
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            return loss_fn(model, x0, target, u, task.dt, "rk4", "trajectory")
-    return reference_loss(ReferenceField(model), x0, target, u, task.dt,
+def _fit_model(method, model):
+    """The model the loss runs, as `train` makes it: mixed precision for ``-bf16`` methods
+    (TrainConfig(dtype="bfloat16")), torch.compile for ``-compiled`` (compile=True)."""
+    set_compute_dtype(model, torch.bfloat16 if "bf16" in method else None)
+    return torch.compile(model, dynamic=False) if method.endswith("compiled") else model
+
+
+def _loss(method, task, fit_model, x0, target, u):
+    if method.startswith("fast"):
+        return loss_fn(fit_model, x0, target, u, task.dt, "rk4", "trajectory")
+    return reference_loss(ReferenceField(fit_model), x0, target, u, task.dt,
                           adjoint=method == "reference")
 
 
@@ -78,9 +91,10 @@ def test_fast_path_is_the_reference(name):
 def test_training_update(benchmark, name, method):
     task, model, x0, target, u = _group(name, torch.float32)
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+    fit_model = _fit_model(method, model)
 
     def update():
-        loss = _loss(method, task, model, x0, target, u)
+        loss = _loss(method, task, fit_model, x0, target, u)
         opt.zero_grad()
         loss.backward()
         opt.step()
