@@ -94,19 +94,6 @@ def _evaluate(args) -> int:
     return _evaluate_run(args.run, args.solver)
 
 
-_SCENARIO_OF_TASK = {"pendulum-embed": "pendulum-swingup", "cartpole-fa": "cartpole-fa-upright",
-                     "acrobot-fa": "acrobot-fa-upright"}
-
-
-def _ghost(model, task, q, v, u):
-    """The model's open-loop prediction from (q[0], v[0]) under controls u, as configurations."""
-    from symoden_bench import metrics
-    x0 = task.observe(q[:1], v[:1])
-    u = np.asarray(u)[None]          # (1, nu) held, or (1, steps, nu)
-    pred = metrics.rollout(model, x0, u, len(q) - 1, task.dt)
-    return task.unobserve(pred[0])[0]
-
-
 def _check_writable(*paths) -> None:
     """Fail before any work when an output file cannot be written."""
     from pathlib import Path
@@ -117,14 +104,14 @@ def _check_writable(*paths) -> None:
 
 
 def _control(args) -> int:
-    from symoden_bench import control, plots, render, tasks
+    from symoden_bench import control, tasks
     from symoden_bench.train import load_run, write_json
 
     _check_writable(args.video, args.plot)
-    name = args.scenario or _SCENARIO_OF_TASK.get(args.task)
+    name = args.scenario or control.SCENARIO_OF_TASK.get(args.task)
     if name is None:
         print(f"error: no control scenario for task {args.task!r}; scenarios: "
-              f"{', '.join(control.SCENARIOS)} (tasks {', '.join(_SCENARIO_OF_TASK)})",
+              f"{', '.join(control.SCENARIOS)} (tasks {', '.join(control.SCENARIO_OF_TASK)})",
               file=sys.stderr)
         return 2
     s = control.SCENARIOS[name]
@@ -146,21 +133,17 @@ def _control(args) -> int:
           f"peak |u| {summ['peak_abs_u']:.3g}, effort {summ['effort']:.4g}")
     if run is not None:
         write_json(run.path / f"control-{name}.json", summ)
+    control.record(result, name, plot=args.plot, video=args.video,
+                   model=run.model if args.ghost else None, title=f"{name} ({source})")
     if args.plot:
-        plots.control_figure(result, task.sys.coordinates, task.sys.controls, args.plot,
-                             f"{name} ({source})")
         print(f"  plot: {args.plot}")
     if args.video:
-        ghost = _ghost(run.model, task, result.q, result.v, result.u) if args.ghost else None
-        video = render.frames(task.sys, result.q, ghost_q=ghost,
-                              labels=render.time_labels(result.t, result.u))
-        render.write_video(args.video, video, fps=1 / task.dt)
-        print(f"  video: {args.video} ({len(video)} frames)")
+        print(f"  video: {args.video} ({len(result.q)} frames)")
     return 0 if summ["success"] else 1
 
 
 def _render(args) -> int:
-    from symoden_bench import data, render, tasks
+    from symoden_bench import data, metrics, render, tasks
     from symoden_bench.train import load_run
 
     _check_writable(args.out)
@@ -177,7 +160,7 @@ def _render(args) -> int:
         run = load_run(args.run)
         if run.config.task != task.name:
             raise ValueError(f"the run is of task {run.config.task}, not {task.name}")
-        ghost = _ghost(run.model, task, q[0], v[0], ds.test.u[k])
+        ghost = metrics.predicted_q(run.model, task, q[0, 0], v[0, 0], ds.test.u[k], steps)
     t = task.dt * np.arange(steps + 1)
     video = render.frames(task.sys, q[0], ghost_q=ghost,
                           labels=render.time_labels(t, np.repeat(ds.test.u[k:k + 1], steps, 0)))
@@ -520,9 +503,9 @@ def _parser() -> argparse.ArgumentParser:
     which = c.add_mutually_exclusive_group(required=True)
     which.add_argument("--scenario", choices=list(control.SCENARIOS), metavar="NAME",
                        help=f"one of: {', '.join(control.SCENARIOS)}")
-    which.add_argument("--task", choices=list(_SCENARIO_OF_TASK), metavar="TASK",
+    which.add_argument("--task", choices=list(control.SCENARIO_OF_TASK), metavar="TASK",
                        help="the scenario of a task: " + ", ".join(
-                           f"{k} -> {v}" for k, v in _SCENARIO_OF_TASK.items()))
+                           f"{k} -> {v}" for k, v in control.SCENARIO_OF_TASK.items()))
     c.add_argument("--run", metavar="RUN_DIR", help="a trained SymODEN run of the scenario's task")
     c.add_argument("--u-limit", type=float, help="actuator limit |u| <= U (default: none)")
     c.add_argument("--video", metavar="FILE", help="write a video (.mp4 or .gif)")

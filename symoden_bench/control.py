@@ -192,6 +192,10 @@ SCENARIOS = {
 }
 
 
+SCENARIO_OF_TASK = {s.task: s.name for s in SCENARIOS.values()}
+"""The scenario a task's model drives (pendulum-embed -> pendulum-swingup, ...)."""
+
+
 def run_scenario(name: str, model=None, u_limit: float | None = None) -> ClosedLoop:
     """Scenario ``name`` under the analytic controller, or one built from ``model``."""
     if name not in SCENARIOS:
@@ -203,3 +207,23 @@ def run_scenario(name: str, model=None, u_limit: float | None = None) -> ClosedL
          else learned_controller(model, task, **s.law))
     return run_closed_loop(task.sys, c, s.q0, s.v0, s.steps, task.dt, s.q_target,
                            u_limit=u_limit, tol=s.tol)
+
+
+def record(result: ClosedLoop, name: str, *, plot=None, video=None, model=None,
+           title: str = "") -> None:
+    """Write a closed loop of scenario ``name`` as a figure of its states and controls (``plot``,
+    .png) and a video (``video``, .mp4 or .gif) with the time and u overlaid; with ``model``, the
+    model's open-loop prediction is drawn as a translucent ghost. Either path may be None."""
+    from symoden_bench import tasks
+    task = tasks.get(SCENARIOS[name].task)
+    if plot is not None:
+        from symoden_bench import plots
+        plots.control_figure(result, task.sys.coordinates, task.sys.controls, plot, title)
+    if video is not None:
+        from symoden_bench import render
+        from symoden_bench.metrics import predicted_q
+        ghost = None if model is None else predicted_q(model, task, result.q[0], result.v[0],
+                                                       result.u, len(result.u))
+        frames = render.frames(task.sys, result.q, ghost_q=ghost,
+                               labels=render.time_labels(result.t, result.u))
+        render.write_video(video, frames, fps=1 / task.dt)

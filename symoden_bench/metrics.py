@@ -47,6 +47,14 @@ def rollout(model, x0, u, steps: int, dt: float, solver: str = "rk4") -> np.ndar
     return xs.double().cpu().numpy()
 
 
+def predicted_q(model, task, q0, v0, u, steps: int) -> np.ndarray:
+    """The configurations (steps + 1, nq) a model predicts, open loop, from one state q0, v0
+    (nq,) under u: (nu,) held or (steps, nu) piecewise constant (e.g. a ghost in a video)."""
+    x0 = task.observe(np.asarray(q0)[None], np.asarray(v0)[None])
+    pred = rollout(model, x0, np.asarray(u)[None], steps, task.dt)
+    return task.unobserve(pred[0])[0]
+
+
 def trajectory_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
     """Per-trajectory error: squared error summed over points and dimensions, (B,)."""
     return ((pred - true) ** 2).sum(axis=(1, 2))

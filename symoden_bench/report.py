@@ -18,6 +18,7 @@ import csv
 import html
 import json
 import math
+import os
 import re
 from collections import defaultdict
 from pathlib import Path
@@ -187,7 +188,8 @@ def hnn_table(groups: list[dict]) -> list[dict]:
 
 def control_results(store: Path, records: list[dict]) -> list[dict]:
     """The closed-loop control results (``control-SCENARIO.json``, written by ``symoden-bench
-    control --run``) and videos (``*.mp4``, ``*.gif``) found in the store's run folders."""
+    control --run`` or a preset's [control]), their plots and videos (``*.mp4``, ``*.gif``)
+    found in the store's run folders."""
     out = []
     for r in records:
         d = store / "runs" / r["id"]
@@ -196,8 +198,10 @@ def control_results(store: Path, records: list[dict]) -> list[dict]:
             scenario = f.stem[len("control-"):]
             videos = sorted(p for p in d.iterdir()
                             if p.suffix in (".mp4", ".gif") and p.stem.startswith(scenario))
+            plot = d / f"control-{scenario}.png"
             out.append({"run": r["id"], "scenario": scenario, **res,
-                        "videos": [str(v.relative_to(store)) for v in videos]})
+                        "videos": [str(v.relative_to(store)) for v in videos],
+                        "plot": str(plot.relative_to(store)) if plot.exists() else None})
     return out
 
 
@@ -337,10 +341,10 @@ def write(store, out_dir=None) -> Path:
                  r["rectangle_prediction"]] for r in hnns]
     hnn_worse = [[False] + ["(worse)" in c for c in r[1:]] for r in hnn_rows]
     c_headers = ["scenario", "controller from", "success", "time to target (s)", "peak |u|",
-                 "effort", "video"]
+                 "effort", "video", "note"]
     c_rows = [[c["scenario"], c["run"], c.get("success"), _fmt(c.get("time_to_target_s")),
-               _fmt(c.get("peak_abs_u")), _fmt(c.get("effort")), ", ".join(c["videos"]) or "-"]
-              for c in controls]
+               _fmt(c.get("peak_abs_u")), _fmt(c.get("effort")), ", ".join(c["videos"]) or "-",
+               c.get("error") or c.get("video_error") or ""] for c in controls]
     md = ["# symoden-bench report", "", intro, "",
           "## The appendix table, beside the paper's", "", _table_md(t_headers, t_rows), "",
           "Settings behind each cell:", "", *[f"- {x}" for x in settings], ""]
@@ -352,6 +356,8 @@ def write(store, out_dir=None) -> Path:
     if controls:
         md += ["## Control from learned models (in the MuJoCo loop)", "",
                _table_md(c_headers, c_rows), ""]
+        md += [f"![{c['scenario']}]({os.path.relpath(store / c['plot'], out)})\n\n"
+               f"*{c['scenario']}: {c['run']}*\n" for c in controls if c.get("plot")]
     md += ["## Figures", ""]
     md += [f"![{c}](figures/{p.name})\n\n*{c}*\n" for c, p in figures]
     md += ["## Runs", "", _table_md(run_headers, run_rows), "",
@@ -391,7 +397,11 @@ def write(store, out_dir=None) -> Path:
                  _table_html(c_headers, c_rows),
                  "".join(f"<figure>{video(v)}<figcaption>{html.escape(c['scenario'])}: "
                          f"{html.escape(c['run'])}</figcaption></figure>"
-                         for c in controls for v in c["videos"])]
+                         for c in controls for v in c["videos"]),
+                 "".join(f'<figure><img src="{img(store / c["plot"])}" '
+                         f'alt="{html.escape(c["scenario"])}"><figcaption>'
+                         f'{html.escape(c["scenario"])}: {html.escape(c["run"])}</figcaption>'
+                         "</figure>" for c in controls if c.get("plot"))]
     body += ["<h2>Figures</h2>", figs_html or "<p>No finished runs to plot.</p>",
              "<h2>Runs</h2>", _table_html(run_headers, run_rows, run_bad),
              "<h2>Provenance</h2>",

@@ -7,7 +7,8 @@ Store layout (``RESULTS_DIR``)::
     runs/<run id>/        one run: spec.json, provenance.json, config.json, history.json,
                           model.pt, metrics.json, evaluation.png, log.txt,
                           result.json (written last: finished / diverged / failed),
-                          traceback.txt (a failed run's)
+                          traceback.txt (a failed run's); with the preset's [control]:
+                          control-SCENARIO.json, control-SCENARIO.png, SCENARIO.mp4
 
 A run is done when its ``result.json`` exists; `run_sweep` skips done runs and redoes any other:
 a half-finished run continues from its last checkpoint (every 10 epochs), exactly as if it had
@@ -139,6 +140,7 @@ class Summary:
     diverged: list[str] = field(default_factory=list)
     failed: list[str] = field(default_factory=list)
     unfinished: list[str] = field(default_factory=list)
+    controlled: list[str] = field(default_factory=list)
     wall_s: float = 0.0
 
     @property
@@ -220,8 +222,60 @@ def _run_sweep(preset, out, backend, workers, threads, address, progress, t_star
         _prepare_data(todo, progress)
         runner = _run_ray if backend == "ray" else _run_local
         runner(todo, out, workers, threads, address, summary, progress, cuda)
+    if preset.control:
+        summary.controlled = control_runs(specs, out, video=preset.control_video,
+                                          progress=progress)
     summary.wall_s = time.perf_counter() - t_start
     return summary
+
+
+def control_runs(specs: list[RunSpec], out: Path, *, video: bool = True,
+                 progress: bool = True) -> list[str]:
+    """Drive each finished run's control scenario (`symoden_bench.control.SCENARIO_OF_TASK`)
+    with the energy-shaping controller of its learned model, for the families that expose V and
+    g: ``control-SCENARIO.json`` (the summary), ``control-SCENARIO.png`` and, with ``video``,
+    ``SCENARIO.mp4`` (the model's open-loop prediction as the ghost) in the run's folder. Runs
+    with a control result are left alone. A controller that diverges, or a video that cannot be
+    rendered (no GL), is recorded in the json and the sweep goes on. Returns the ids done now."""
+    from symoden_bench import control, models
+    from symoden_bench._gl import RenderError
+    from symoden_bench.train import load_run
+
+    todo = []
+    for s in specs:
+        name = control.SCENARIO_OF_TASK.get(s.config.task)
+        d = out / "runs" / s.id
+        if name is None or not {"V", "g"} <= models.get(s.config.model).exposes:
+            continue
+        if (run_state(d) or {}).get("status") == "finished" and \
+                not (d / f"control-{name}.json").exists():
+            todo.append((s.id, name, d))
+    bar = None
+    if progress and todo:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=len(todo), desc="control", unit="run")
+    for spec_id, name, d in todo:
+        run = load_run(d)
+        try:
+            result = control.run_scenario(name, model=run.model)
+        except FloatingPointError as e:
+            write_json(d / f"control-{name}.json", {"success": False, "error": str(e)})
+        else:
+            summary = dict(result.summary)
+            title = f"{name} ({run.config.model}, {spec_id})"
+            control.record(result, name, plot=d / f"control-{name}.png", title=title)
+            if video:
+                try:
+                    control.record(result, name, video=d / f"{name}.mp4", model=run.model)
+                except RenderError as e:
+                    summary["video_error"] = str(e)
+            write_json(d / f"control-{name}.json", summary)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix_str(f"{name}: {spec_id}")
+    if bar is not None:
+        bar.close()
+    return [spec_id for spec_id, _, _ in todo]
 
 
 def _record(summary: Summary, spec_id: str, result: dict, bar) -> None:

@@ -22,6 +22,10 @@ The presets ship in ``symoden_bench/presets/`` (``smoke``, ``quick``, ``paper``,
     [evaluate]
     enabled = true
 
+    [control]                    # after training: each scenario driven by the learned model
+    enabled = false              # (runs of families exposing V and g, on a scenario's task)
+    video = true                 # and its video, the model's open-loop prediction as a ghost
+
 Every key and type is checked on load; an error names the file and the key.
 """
 
@@ -50,6 +54,7 @@ _TRAIN_KEYS = {"epochs": int, "batch": (str, int), "schedule": str, "lr": (float
                "weight_decay": (float, int), "solver": str, "dtype": str, "device": str,
                "compile": bool}
 _EVALUATE_KEYS = {"enabled": bool}
+_CONTROL_KEYS = {"enabled": bool, "video": bool}
 
 
 class PresetError(ValueError):
@@ -76,6 +81,8 @@ class Preset:
     train: dict = field(default_factory=dict)
     arch: dict = field(default_factory=dict)
     evaluate: bool = True
+    control: bool = False
+    control_video: bool = True
 
     def runs(self) -> list["RunSpec"]:
         """Every run of the sweep, in a stable order. A family that fits derivatives (HNN) has no
@@ -163,11 +170,12 @@ def _names(where: str, key: str, value, known: tuple[str, ...], kind: str,
 
 def from_dict(raw: dict, name: str, source: str) -> Preset:
     """A checked `Preset` from the parsed TOML ``raw`` (errors name ``source`` and the key)."""
-    unknown = set(raw) - {"sweep", "train", "arch", "evaluate"}
+    unknown = set(raw) - {"sweep", "train", "arch", "evaluate", "control"}
     if unknown:
         raise PresetError(f"{source}: unknown section(s) {', '.join(sorted(unknown))}; a preset "
-                          f"has [sweep], [train], [arch.FAMILY], [evaluate]")
-    sections = {"sweep": _SWEEP_KEYS, "train": _TRAIN_KEYS, "evaluate": _EVALUATE_KEYS}
+                          f"has [sweep], [train], [arch.FAMILY], [evaluate], [control]")
+    sections = {"sweep": _SWEEP_KEYS, "train": _TRAIN_KEYS, "evaluate": _EVALUATE_KEYS,
+                "control": _CONTROL_KEYS}
     for section, keys in sections.items():
         body = raw.get(section, {})
         if not isinstance(body, dict):
@@ -202,7 +210,9 @@ def from_dict(raw: dict, name: str, source: str) -> Preset:
         n_train=_int_list(source, "sweep.n_train", sw["n_train"], 1),
         tau=_int_list(source, "sweep.tau", sw["tau"], 1),
         data_seed=sw.get("data_seed", 0), train=dict(raw.get("train", {})), arch=arch,
-        evaluate=raw.get("evaluate", {}).get("enabled", True))
+        evaluate=raw.get("evaluate", {}).get("enabled", True),
+        control=raw.get("control", {}).get("enabled", False),
+        control_video=raw.get("control", {}).get("video", True))
     specs = preset.runs()
     if not specs:
         raise PresetError(f"{source}: the sweep has no runs (no family supports its tasks)")

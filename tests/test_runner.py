@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from symoden_bench import report, runner, sweep
-from symoden_bench.train import TrainConfig
+from symoden_bench.train import TrainConfig, load_run
 
 SMALL = ["sweep.tasks=[\"pendulum-qp\", \"pendulum-embed\"]"]
 
@@ -58,6 +58,8 @@ def test_overrides_change_the_run_ids():
     ("[sweep]\ntasks='all'\nmodels='all'\nseeds=[-1]\nn_train=[4]\ntau=[3]\n", "sweep.seeds"),
     ("[sweep]\ntasks='all'\nmodels='all'\nseeds=[0]\nn_train=[4]\ntau=[30]\n", "tau = 30"),
     ("[sweeps]\n", "unknown section(s) sweeps"),
+    ("[sweep]\ntasks='all'\nmodels='all'\nseeds=[0]\nn_train=[4]\ntau=[3]\n[control]\nvideos=1\n",
+     "unknown key control.videos"),
     ("[sweep\n", "not valid TOML"),
 ])
 def test_bad_presets_name_the_file_and_key(tmp_path, body, needle):
@@ -165,3 +167,34 @@ def test_one_sweep_at_a_time_per_store(tmp_path):
     s = runner.run_sweep(sweep.load("smoke", SMALL + ['sweep.models=["naive"]']), out,
                          workers=1, threads=1, progress=False)
     assert s.complete and len(s.finished) == 2
+
+
+def test_a_control_section_drives_each_learned_model_once(tmp_path):
+    """[control] enabled: after training, each run of a family that exposes V and g on a task
+    with a scenario (here the pendulum swing-up) is driven in MuJoCo by its own energy-shaping
+    controller, its summary, plot and video written into its folder and shown by the report; a
+    family without V (naive) and a task without a scenario (pendulum-qp) get none; a second call
+    redoes nothing."""
+    import imageio.v3 as iio
+
+    from symoden_bench import control
+    preset = sweep.load("smoke", ['sweep.tasks=["pendulum-qp", "pendulum-embed"]',
+                                  'sweep.models=["symoden", "naive"]', "control.enabled=true"])
+    out = tmp_path / "store"
+    s = runner.run_sweep(preset, out, workers=2, threads=1, progress=False)
+    assert s.complete
+    sym = next((out / "runs").glob("pendulum-embed.symoden.*"))
+    assert s.controlled == [sym.name]
+    summary = json.loads((sym / "control-pendulum-swingup.json").read_text())
+    alone = control.run_scenario("pendulum-swingup", model=load_run(sym).model).summary
+    assert summary == alone                        # the learned model's own controller
+    assert (sym / "control-pendulum-swingup.png").stat().st_size > 5000
+    assert len(iio.imread(sym / "pendulum-swingup.mp4")) == 201        # 200 steps of 0.05 s
+    for d in (out / "runs").iterdir():
+        if d != sym:
+            assert not list(d.glob("control-*")), d.name
+    again = runner.run_sweep(preset, out, workers=2, threads=1, progress=False)
+    assert again.controlled == [] and len(again.skipped) == again.total
+    md = (report.write(out) / "report.md").read_text()
+    assert f"runs/{sym.name}/pendulum-swingup.mp4" in md
+    assert f"(../runs/{sym.name}/control-pendulum-swingup.png)" in md     # from store/report
