@@ -25,9 +25,11 @@ def publish(tmp, path) -> None:
 @contextlib.contextmanager
 def atomic_path(path):
     """A temporary path beside ``path`` to write to; published as ``path`` when the block ends
-    without error, removed otherwise."""
+    without error, removed otherwise. It is hidden (a leading dot: no glob of the folder's files
+    sees it) and keeps the suffix, for writers that choose the format by it (matplotlib,
+    imageio)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=path.suffix)
     os.close(fd)
     try:
         yield tmp

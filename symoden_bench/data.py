@@ -26,7 +26,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import tempfile
 import warnings
 import zipfile
 from dataclasses import dataclass, field
@@ -37,7 +36,7 @@ import numpy as np
 
 from symoden_bench import systems
 from symoden_bench.tasks import Task
-from symoden_bench._io import publish
+from symoden_bench._io import atomic_path
 
 FORMAT = 1
 """Version of the generation procedure and file layout; bump it when either changes."""
@@ -251,14 +250,8 @@ def _write(path: Path, ds: Dataset) -> None:
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-            publish(tmp, path)
-        except BaseException:
-            os.unlink(tmp)
-            raise
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            np.savez(f, **arrays)
     except OSError as e:
         raise CacheError(f"cannot write the dataset cache file {path}: {e}") from e
 

@@ -5,11 +5,9 @@ a closed-loop control run (states and controls against time, targets as referenc
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
-from symoden_bench._io import publish
+from symoden_bench._io import atomic_path
 
 
 def evaluation_figure(m: dict, path, title: str = "") -> Path:
@@ -137,13 +135,9 @@ def _save(fig, path) -> Path:
     import matplotlib.pyplot as plt
 
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=110)
-        publish(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path

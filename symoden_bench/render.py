@@ -11,14 +11,13 @@ true system, written as mp4 (imageio-ffmpeg) or gif. A video file appears only w
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
 from symoden_bench._gl import RenderError, hint
-from symoden_bench._io import publish
+from symoden_bench._io import atomic_path
 
 GHOST_ALPHA = 0.3
 
@@ -92,18 +91,11 @@ def write_video(path, video: np.ndarray, fps: float = 20.0) -> Path:
                          f"shapes {sorted(shapes)}")
     if not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
         raise OSError(f"cannot write the video {path}: {path.parent} is not a writable folder")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=suffix)
-    os.close(fd)
     options = (dict(fps=fps, codec="libx264", quality=7, macro_block_size=8) if suffix == ".mp4"
                else dict(duration=1000.0 / fps, loop=0))
-    try:
-        with imageio.get_writer(tmp, **options) as writer:    # closed (ffmpeg ended) on error too
-            for f in video:
-                writer.append_data(np.asarray(f, dtype=np.uint8))
-        publish(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path) as tmp, imageio.get_writer(tmp, **options) as writer:
+        for f in video:                                   # the writer (ffmpeg) ends on error too
+            writer.append_data(np.asarray(f, dtype=np.uint8))
     return path
 
 
