@@ -222,8 +222,13 @@ def record(result: ClosedLoop, name: str, *, plot=None, video=None, model=None,
     if video is not None:
         from symoden_bench import render
         from symoden_bench.metrics import predicted_q
-        ghost = None if model is None else predicted_q(model, task, result.q[0], result.v[0],
-                                                       result.u, len(result.u))
+        ghost = None
+        if model is not None:
+            ghost = predicted_q(model, task, result.q[0], result.v[0], result.u, len(result.u))
+            bad = ~np.isfinite(ghost).all(axis=1)
+            if bad.any():               # a prediction that blew up: the ghost stops where it did
+                first = int(bad.argmax())
+                ghost[first:] = ghost[first - 1] if first else result.q[0]
         frames = render.frames(task.sys, result.q, ghost_q=ghost,
                                labels=render.time_labels(result.t, result.u))
         render.write_video(video, frames, fps=1 / task.dt)

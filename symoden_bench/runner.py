@@ -258,8 +258,9 @@ def control_runs(specs: list[RunSpec], out: Path, *, video: bool = True,
         run = load_run(d)
         try:
             result = control.run_scenario(name, model=run.model)
-        except FloatingPointError as e:
-            write_json(d / f"control-{name}.json", {"success": False, "error": str(e)})
+        except Exception as e:        # a diverging or singular controller: recorded, go on
+            write_json(d / f"control-{name}.json",
+                       {"success": False, "error": f"{type(e).__name__}: {e}"})
         else:
             summary = dict(result.summary)
             title = f"{name} ({run.config.model}, {spec_id})"

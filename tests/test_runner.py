@@ -169,7 +169,7 @@ def test_one_sweep_at_a_time_per_store(tmp_path):
     assert s.complete and len(s.finished) == 2
 
 
-def test_a_control_section_drives_each_learned_model_once(tmp_path):
+def test_a_control_section_drives_each_learned_model_once(tmp_path, monkeypatch):
     """[control] enabled: after training, each run of a family that exposes V and g on a task
     with a scenario (here the pendulum swing-up) is driven in MuJoCo by its own energy-shaping
     controller, its summary, plot and video written into its folder and shown by the report; a
@@ -198,3 +198,14 @@ def test_a_control_section_drives_each_learned_model_once(tmp_path):
     md = (report.write(out) / "report.md").read_text()
     assert f"runs/{sym.name}/pendulum-swingup.mp4" in md
     assert f"(../runs/{sym.name}/control-pendulum-swingup.png)" in md     # from store/report
+    # a controller that fails is recorded as a failure, and the pass goes on
+    (sym / "control-pendulum-swingup.json").unlink()
+
+    def diverging(name, model=None):
+        raise FloatingPointError("the controller gave a non-finite u = [nan] at step 3")
+    monkeypatch.setattr(control, "run_scenario", diverging)
+    assert runner.control_runs(preset.runs(), out, progress=False) == [sym.name]
+    failed = json.loads((sym / "control-pendulum-swingup.json").read_text())
+    assert failed == {"success": False,
+                      "error": "FloatingPointError: the controller gave a non-finite u = [nan] "
+                               "at step 3"}
