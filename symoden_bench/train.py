@@ -20,6 +20,7 @@ import math
 import os
 import platform
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -328,17 +329,23 @@ def _save_checkpoint(path: Path, c: TrainConfig, epoch, model, opt, sched, gen, 
 
 
 def _read_checkpoint(out: Path, c: TrainConfig):
-    """The checkpoint in ``out`` if it is this config's and readable, else None."""
+    """The checkpoint in ``out`` if it is this config's and readable, else None (with a warning
+    that says why, when there is a checkpoint: the run then starts afresh)."""
     path = out / "checkpoint.pt"
     if not path.exists():
         return None
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:                  # a torn or foreign file: start again
+    except Exception as e:             # a torn or foreign file: start again
+        warnings.warn(f"{path} cannot be read ({type(e).__name__}): training starts afresh")
         return None
     # keys a later version added take their defaults, so its checkpoints stay resumable
     stored = {**dataclasses.asdict(TrainConfig()), **state.get("config", {})}
-    if stored != dataclasses.asdict(c) or "optimizer" not in state:
+    ours = dataclasses.asdict(c)
+    if stored != ours or "optimizer" not in state:
+        differ = sorted(k for k in ours if stored.get(k) != ours[k]) or ["its format"]
+        warnings.warn(f"{path} is of another run (it differs in {', '.join(differ)}): training "
+                      f"starts afresh")
         return None
     return state
 

@@ -195,7 +195,8 @@ def test_an_interrupted_run_resumes_exactly(tmp_path):
     other = dataclasses.replace(config, lr=2e-3)
     with pytest.raises(KeyboardInterrupt):
         train(config, tmp_path / "x", progress=False, on_epoch=crash)
-    fresh = train(other, tmp_path / "x", progress=False, resume=True)
+    with pytest.warns(UserWarning, match=r"of another run \(it differs in lr\): training starts"):
+        fresh = train(other, tmp_path / "x", progress=False, resume=True)
     assert "resumed_at_epoch" not in json.loads((tmp_path / "x" / "config.json").read_text())
     assert len(fresh.history["epoch"]) == 20
 
