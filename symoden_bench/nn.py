@@ -14,6 +14,14 @@ from typing import Callable
 import torch
 from torch import nn
 
+# Subnormal floats (below 1.2e-38 in float32) appear as training goes on and make CPU arithmetic
+# on them many times slower: an unstructured SymODEN's task 2 update at epoch 480 took 2.78 s with
+# them and 0.66 s flushed to zero (one thread), 1.62 and 0.36 s on two. Flushed for the process
+# here, when the model families are imported: torch's worker threads inherit the setting only
+# if it is made before they start (before the first parallel operation; made later it reaches
+# the calling thread alone: 1.45 s on two threads).
+torch.set_flush_denormal(True)
+
 
 class Linearized:
     """A function F at a point y: ``out`` = F(y), ``jvp(ydot)`` = (dF/dy) ydot (shaped as out) and

@@ -204,7 +204,9 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
     called after every epoch; a true return value ends the run there (``stopped_early`` in its
     status). ``resume``: continue from ``checkpoint.pt`` when the folder holds one of this
     config (weights, optimizer, schedule, batch-order generator and history: the continued run
-    is the uninterrupted one; wall times count the time of both parts)."""
+    is the uninterrupted one; wall times count the time of both parts). Subnormal floats are
+    flushed to zero (`torch.set_flush_denormal`, set when `symoden_bench.nn` is imported):
+    late in training they made CPU updates 4x slower."""
     c = config.resolved()
     task = tasks.get(c.task)
     if dataset is not None and (dataset.task.name, dataset.n_train, dataset.seed) != (
@@ -215,6 +217,7 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ds = dataset or data.load(task, c.n_train, c.data_seed)
+    torch.set_flush_denormal(True)     # again for this thread: see symoden_bench.nn
     dtype, device = _DTYPES[c.dtype], torch.device(c.device)
     torch.manual_seed(c.seed)
     model = models.build(c.model, task, **c.arch).to(device=device, dtype=dtype)

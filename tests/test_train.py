@@ -3,6 +3,7 @@ for the true model, runs are stored whole, bad configs fail before work, diverge
 
 import dataclasses
 import json
+import os
 
 import numpy as np
 import pytest
@@ -249,3 +250,18 @@ def test_compiled_training_is_eager_training(tmp_path):
                      progress=False)
     np.testing.assert_allclose(compiled.history["loss"], eager.history["loss"], rtol=1e-5)
     assert json.loads((tmp_path / "compiled" / "config.json").read_text())["config"]["compile"]
+
+
+def test_subnormal_floats_are_flushed_on_every_thread():
+    """Importing the model code flushes subnormal floats to zero, on torch's worker threads too
+    (a parallel product over 2 threads of subnormals gives exact zeros): left alone, they made
+    late-training updates 4x slower."""
+    import subprocess
+    import sys
+    code = ("import torch, symoden_bench.models\n"
+            "x = torch.full((4_000_000,), 1e-39)\n"
+            "assert torch.get_num_threads() == 2\n"
+            "print(int(((x * 1.5) != 0).sum()), int(((x[:10] * 1.5) != 0).sum()))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ, "OMP_NUM_THREADS": "2"}, check=True)
+    assert out.stdout.split() == ["0", "0"]
