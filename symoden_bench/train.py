@@ -139,7 +139,7 @@ def _cpp_compiler() -> str | None:
     """The C++ compiler torch.compile's CPU backend would call, if one is installed."""
     import shutil
     names = [os.environ["CXX"]] if os.environ.get("CXX") else ["g++", "clang++", "c++"]
-    return next((shutil.which(n) for n in names if shutil.which(n)), None)
+    return next(filter(None, map(shutil.which, names)), None)
 
 
 class Diverged(RuntimeError):
