@@ -209,6 +209,18 @@ def run_scenario(name: str, model=None, u_limit: float | None = None) -> ClosedL
                            u_limit=u_limit, tol=s.tol)
 
 
+def hold_last_finite(q: np.ndarray, q0) -> np.ndarray:
+    """Configurations q (T, nq) of a prediction that may blow up, held at the last finite row from
+    the first non-finite one on (at q0 when none is finite): a ghost stops where its model did."""
+    bad = ~np.isfinite(q).all(axis=1)
+    if not bad.any():
+        return q
+    first = int(bad.argmax())
+    q = q.copy()
+    q[first:] = q[first - 1] if first else np.asarray(q0)
+    return q
+
+
 def record(result: ClosedLoop, name: str, *, plot=None, video=None, model=None,
            title: str = "") -> None:
     """Write a closed loop of scenario ``name`` as a figure of its states and controls (``plot``,
@@ -224,11 +236,9 @@ def record(result: ClosedLoop, name: str, *, plot=None, video=None, model=None,
         from symoden_bench.metrics import predicted_q
         ghost = None
         if model is not None:
-            ghost = predicted_q(model, task, result.q[0], result.v[0], result.u, len(result.u))
-            bad = ~np.isfinite(ghost).all(axis=1)
-            if bad.any():               # a prediction that blew up: the ghost stops where it did
-                first = int(bad.argmax())
-                ghost[first:] = ghost[first - 1] if first else result.q[0]
+            ghost = hold_last_finite(
+                predicted_q(model, task, result.q[0], result.v[0], result.u, len(result.u)),
+                result.q[0])
         frames = render.frames(task.sys, result.q, ghost_q=ghost,
                                labels=render.time_labels(result.t, result.u))
         render.write_video(video, frames, fps=1 / task.dt)

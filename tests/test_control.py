@@ -72,3 +72,15 @@ def test_bad_input():
 def test_actuator_limit_is_respected():
     run = control.run_scenario("pendulum-swingup", u_limit=2.0)
     assert np.abs(run.u).max() <= 2.0 + 1e-12
+
+
+def test_a_ghost_that_blows_up_stops_where_it_did():
+    q = np.array([[0.1, 0.2], [0.3, 0.4], [np.nan, 1.0], [np.inf, 2.0], [5.0, 6.0]])
+    held = control.hold_last_finite(q, q0=(9.0, 9.0))
+    np.testing.assert_array_equal(held[:2], q[:2])
+    np.testing.assert_array_equal(held[2:], np.tile(q[1], (3, 1)))   # later finite rows too
+    assert np.isnan(q[2, 0])                                         # the input is left alone
+    np.testing.assert_array_equal(control.hold_last_finite(np.full((3, 2), np.nan), (9.0, 8.0)),
+                                  np.tile([9.0, 8.0], (3, 1)))
+    finite = np.arange(6.0).reshape(3, 2)
+    assert control.hold_last_finite(finite, (0.0, 0.0)) is finite
