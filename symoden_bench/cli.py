@@ -122,11 +122,12 @@ def _control(args) -> int:
                          f"{run.config.task}")
     if args.ghost and run is None:
         raise ValueError("--ghost draws a learned model's prediction: give --run")
-    result = control.run_scenario(name, model=run.model if run else None, u_limit=args.u_limit)
+    result = control.run_scenario(name, model=run.model if run else None, u_limit=args.u_limit,
+                                  K_d=args.K_d, damping_on=args.damping)
     source = f"the {run.config.model} model of {run.path}" if run else "the analytic model"
     summ = result.summary
     print(f"{name}: controller from {source}; {s.steps} steps of {task.dt} s, K_d = "
-          f"{s.law['K_d']} on {'p' if s.law.get('damping_on') == 'p' else 'dq/dt'}")
+          f"{summ['K_d']:g} on {'p' if summ['damping_on'] == 'p' else 'dq/dt'}")
     print(f"  success: {summ['success']} (within {summ['tolerance']} of the target for "
           f"{summ['hold_s']} s); time to target: {summ['time_to_target_s']} s")
     print(f"  final error {summ['final_error']:.3g}, final speed {summ['final_speed']:.3g}, "
@@ -508,6 +509,12 @@ def _parser() -> argparse.ArgumentParser:
                            f"{k} -> {v}" for k, v in control.SCENARIO_OF_TASK.items()))
     c.add_argument("--run", metavar="RUN_DIR", help="a trained SymODEN run of the scenario's task")
     c.add_argument("--u-limit", type=float, help="actuator limit |u| <= U (default: none)")
+    c.add_argument("--K-d", type=float, dest="K_d",
+                   help="damping gain (default: the scenario's, in README's Control section)")
+    c.add_argument("--damping", choices=["p", "v"],
+                   help="damping on the momentum p = M dq/dt or on v = dq/dt (default: the "
+                        "scenario's, p: the gain then means the same whatever the scale beta of "
+                        "a learned model)")
     c.add_argument("--video", metavar="FILE", help="write a video (.mp4 or .gif)")
     c.add_argument("--ghost", action="store_true",
                    help="in the video, the learned model's open-loop prediction as a ghost")

@@ -196,17 +196,31 @@ SCENARIO_OF_TASK = {s.task: s.name for s in SCENARIOS.values()}
 """The scenario a task's model drives (pendulum-embed -> pendulum-swingup, ...)."""
 
 
-def run_scenario(name: str, model=None, u_limit: float | None = None) -> ClosedLoop:
-    """Scenario ``name`` under the analytic controller, or one built from ``model``."""
+def run_scenario(name: str, model=None, u_limit: float | None = None, K_d: float | None = None,
+                 damping_on: str | None = None) -> ClosedLoop:
+    """Scenario ``name`` under the analytic controller, or one built from ``model``; ``K_d`` and
+    ``damping_on`` (``"p"`` or ``"v"``, i.e. dq/dt) replace the scenario's damping where given.
+    The summary records the damping used (``K_d``, ``damping_on``)."""
     if name not in SCENARIOS:
         raise KeyError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
     from symoden_bench import tasks
     s = SCENARIOS[name]
     task = tasks.get(s.task)
-    c = (analytic_controller(task.sys, **s.law) if model is None
-         else learned_controller(model, task, **s.law))
-    return run_closed_loop(task.sys, c, s.q0, s.v0, s.steps, task.dt, s.q_target,
-                           u_limit=u_limit, tol=s.tol)
+    law = dict(s.law)
+    if K_d is not None:
+        if not (np.isfinite(K_d) and K_d >= 0):
+            raise ValueError(f"K_d must be a finite number >= 0, not {K_d}")
+        law["K_d"] = float(K_d)
+    if damping_on is not None:
+        if damping_on not in ("p", "v"):
+            raise ValueError(f"damping acts on 'p' or 'v' (dq/dt), not {damping_on!r}")
+        law["damping_on"] = damping_on
+    c = (analytic_controller(task.sys, **law) if model is None
+         else learned_controller(model, task, **law))
+    result = run_closed_loop(task.sys, c, s.q0, s.v0, s.steps, task.dt, s.q_target,
+                             u_limit=u_limit, tol=s.tol)
+    result.summary.update(K_d=law["K_d"], damping_on=law.get("damping_on", "v"))
+    return result
 
 
 def hold_last_finite(q: np.ndarray, q0) -> np.ndarray:

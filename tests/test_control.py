@@ -84,3 +84,19 @@ def test_a_ghost_that_blows_up_stops_where_it_did():
                                   np.tile([9.0, 8.0], (3, 1)))
     finite = np.arange(6.0).reshape(3, 2)
     assert control.hold_last_finite(finite, (0.0, 0.0)) is finite
+
+
+def test_damping_can_be_given_on_p_or_on_dq_dt():
+    """The pendulum's default, K_d = 9 on p, is K_d = 3 on dq/dt (M = m l^2 = 1/3): the same closed
+    loop to round-off; the summary says which damping ran."""
+    on_p = control.run_scenario("pendulum-swingup")
+    on_v = control.run_scenario("pendulum-swingup", K_d=3.0, damping_on="v")
+    np.testing.assert_allclose(on_v.q, on_p.q, atol=1e-9)
+    assert (on_p.summary["K_d"], on_p.summary["damping_on"]) == (9.0, "p")
+    assert (on_v.summary["K_d"], on_v.summary["damping_on"]) == (3.0, "v")
+    weak = control.run_scenario("pendulum-swingup", K_d=0.0)     # no damping: it never settles
+    assert not weak.summary["success"]
+    with pytest.raises(ValueError, match="K_d must be a finite number >= 0"):
+        control.run_scenario("pendulum-swingup", K_d=-1.0)
+    with pytest.raises(ValueError, match="'p' or 'v'"):
+        control.run_scenario("pendulum-swingup", damping_on="q")

@@ -104,3 +104,4 @@ def test_control_results_and_videos_are_reported(store, tmp_path):
     assert 'src="data:image/gif;base64,' in page
     data = json.loads((out / "results.json").read_text())["control"]
     assert data[0]["scenario"] == "pendulum-swingup" and data[0]["success"] == result["success"]
+    assert "K_d = 9 on p" in md                                     # the damping it ran with
