@@ -133,7 +133,12 @@ def _control(args) -> int:
     print(f"  final error {summ['final_error']:.3g}, final speed {summ['final_speed']:.3g}, "
           f"peak |u| {summ['peak_abs_u']:.3g}, effort {summ['effort']:.4g}")
     if run is not None:
-        write_json(run.path / f"control-{name}.json", summ)
+        # another damping than the scenario's is a result of its own, beside the scenario's
+        law = (summ["K_d"], summ["damping_on"])
+        own = law == (s.law["K_d"], s.law.get("damping_on", "v"))
+        label = name if own else f"{name}-damping-{law[1]}-Kd{law[0]:g}"
+        write_json(run.path / f"control-{label}.json", summ)
+        print(f"  summary: {run.path / f'control-{label}.json'}")
     control.record(result, name, plot=args.plot, video=args.video,
                    model=run.model if args.ghost else None, title=f"{name} ({source})")
     if args.plot:

@@ -105,3 +105,11 @@ def test_control_results_and_videos_are_reported(store, tmp_path):
     data = json.loads((out / "results.json").read_text())["control"]
     assert data[0]["scenario"] == "pendulum-swingup" and data[0]["success"] == result["success"]
     assert "K_d = 9 on p" in md                                     # the damping it ran with
+    # another damping is a result of its own: the scenario's stays
+    cli.main(["control", "--task", "pendulum-embed", "--run", str(run), "--K-d", "3",
+              "--damping", "v"])
+    other = json.loads((run / "control-pendulum-swingup-damping-v-Kd3.json").read_text())
+    assert (other["K_d"], other["damping_on"]) == (3.0, "v")
+    assert json.loads((run / "control-pendulum-swingup.json").read_text()) == result
+    md = (report.write(store) / "report.md").read_text()
+    assert "pendulum-swingup-damping-v-Kd3" in md and "K_d = 3 on dq/dt" in md
