@@ -244,7 +244,8 @@ def record(result: ClosedLoop, name: str, *, plot=None, video=None, model=None,
     task = tasks.get(SCENARIOS[name].task)
     if plot is not None:
         from symoden_bench import plots
-        plots.control_figure(result, task.sys.coordinates, task.sys.controls, plot, title)
+        plots.control_figure(result, task.sys.coordinates, task.sys.controls, plot, title,
+                             angular=task.sys.angular)
     if video is not None:
         from symoden_bench import render
         from symoden_bench.metrics import predicted_q

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from symoden_bench._io import atomic_path
 
 
@@ -42,19 +44,32 @@ def evaluation_figure(m: dict, path, title: str = "") -> Path:
     return _save(fig, path)
 
 
-def control_figure(run, names, u_names, path, title: str = "") -> Path:
+def nearest_turn(q_target, q, angular) -> np.ndarray:
+    """q_target with each angle (``angular[i]``) moved by whole turns to lie nearest q."""
+    target = np.asarray(q_target, dtype=float).copy()
+    for i, is_angle in enumerate(angular):
+        if is_angle:
+            target[i] += 2 * np.pi * np.round((q[i] - target[i]) / (2 * np.pi))
+    return target
+
+
+def control_figure(run, names, u_names, path, title: str = "", angular=()) -> Path:
     """Time series of each state and control of a closed-loop run (the paper's figures 4, 8, 10),
-    the target as black reference lines. ``run``: a `symoden_bench.control.ClosedLoop`."""
+    the target as black reference lines. ``run``: a `symoden_bench.control.ClosedLoop`;
+    ``angular``: per coordinate, whether it is an angle, whose target line is then drawn at the
+    turn (q* + 2 pi k) nearest the run's final value (a link that settles one turn round is
+    on target)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     nq, nu = run.q.shape[1], run.u.shape[1]
+    target = nearest_turn(run.q_target, run.q[-1], angular)
     fig, axes = plt.subplots(1, 2 * nq + nu, figsize=(3.0 * (2 * nq + nu), 2.8),
                              constrained_layout=True)
     for i in range(nq):
         axes[i].plot(run.t, run.q[:, i], color="C0")
-        axes[i].axhline(run.q_target[i], color="k", lw=0.8)
+        axes[i].axhline(target[i], color="k", lw=0.8)
         axes[i].set(xlabel="t (s)", title=names[i])
         axes[nq + i].plot(run.t, run.v[:, i], color="C1")
         axes[nq + i].axhline(0.0, color="k", lw=0.8)

@@ -100,3 +100,12 @@ def test_damping_can_be_given_on_p_or_on_dq_dt():
         control.run_scenario("pendulum-swingup", K_d=-1.0)
     with pytest.raises(ValueError, match="'p' or 'v'"):
         control.run_scenario("pendulum-swingup", damping_on="q")
+
+
+def test_an_angle_one_turn_round_is_drawn_against_that_turn():
+    from symoden_bench.plots import nearest_turn
+    # the acrobot's q2 settling at -2 pi is on target (0); x of a cartpole is not an angle
+    np.testing.assert_allclose(nearest_turn((np.pi, 0.0), (np.pi + 0.01, -6.27), (True, True)),
+                               (np.pi, -2 * np.pi))
+    np.testing.assert_allclose(nearest_turn((0.0, 0.0), (7.0, 6.2), (False, True)),
+                               (0.0, 2 * np.pi))
