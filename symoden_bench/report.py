@@ -197,7 +197,7 @@ def control_results(store: Path, records: list[dict]) -> list[dict]:
             res = _read(f) or {}
             scenario = f.stem[len("control-"):]
             videos = sorted(p for p in d.iterdir()
-                            if p.suffix in (".mp4", ".gif") and p.stem.startswith(scenario))
+                            if p.suffix in (".mp4", ".gif") and p.stem == scenario)
             plot = d / f"control-{scenario}.png"
             out.append({"run": r["id"], "scenario": scenario, **res,
                         "videos": [str(v.relative_to(store)) for v in videos],

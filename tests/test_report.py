@@ -111,5 +111,12 @@ def test_control_results_and_videos_are_reported(store, tmp_path):
     other = json.loads((run / "control-pendulum-swingup-damping-v-Kd3.json").read_text())
     assert (other["K_d"], other["damping_on"]) == (3.0, "v")
     assert json.loads((run / "control-pendulum-swingup.json").read_text()) == result
-    md = (report.write(store) / "report.md").read_text()
+    (run / "pendulum-swingup-damping-v-Kd3.gif").write_bytes(video.read_bytes())
+    out = report.write(store)
+    md = (out / "report.md").read_text()
     assert "pendulum-swingup-damping-v-Kd3" in md and "K_d = 3 on dq/dt" in md
+    videos = {c["scenario"]: c["videos"] for c in
+              json.loads((out / "results.json").read_text())["control"]}
+    assert videos == {"pendulum-swingup": [f"runs/{run.name}/pendulum-swingup.gif"],
+                      "pendulum-swingup-damping-v-Kd3":
+                          [f"runs/{run.name}/pendulum-swingup-damping-v-Kd3.gif"]}
