@@ -126,19 +126,16 @@ def _control(args) -> int:
                                   K_d=args.K_d, damping_on=args.damping)
     source = f"the {run.config.model} model of {run.path}" if run else "the analytic model"
     summ = result.summary
-    print(f"{name}: controller from {source}; {s.steps} steps of {task.dt} s, K_d = "
-          f"{summ['K_d']:g} on {'p' if summ['damping_on'] == 'p' else 'dq/dt'}")
+    print(f"{name}: controller from {source}; {s.steps} steps of {task.dt} s, "
+          f"{control.damping_text(summ)}")
     print(f"  success: {summ['success']} (within {summ['tolerance']} of the target for "
           f"{summ['hold_s']} s); time to target: {summ['time_to_target_s']} s")
     print(f"  final error {summ['final_error']:.3g}, final speed {summ['final_speed']:.3g}, "
           f"peak |u| {summ['peak_abs_u']:.3g}, effort {summ['effort']:.4g}")
     if run is not None:
-        # another damping than the scenario's is a result of its own, beside the scenario's
-        law = (summ["K_d"], summ["damping_on"])
-        own = law == (s.law["K_d"], s.law.get("damping_on", "v"))
-        label = name if own else f"{name}-damping-{law[1]}-Kd{law[0]:g}"
-        write_json(run.path / f"control-{label}.json", summ)
-        print(f"  summary: {run.path / f'control-{label}.json'}")
+        path = run.path / f"control-{control.result_name(name, summ)}.json"
+        write_json(path, summ)
+        print(f"  summary: {path}")
     control.record(result, name, plot=args.plot, video=args.video,
                    model=run.model if args.ghost else None, title=f"{name} ({source})")
     if args.plot:

@@ -223,6 +223,23 @@ def run_scenario(name: str, model=None, u_limit: float | None = None, K_d: float
     return result
 
 
+def damping_text(summary: dict) -> str:
+    """'K_d = 2 on p' (or 'on dq/dt') of a closed-loop summary; '' for one written before the
+    damping was recorded."""
+    if "K_d" not in summary:
+        return ""
+    return f"K_d = {summary['K_d']:g} on {'p' if summary.get('damping_on') == 'p' else 'dq/dt'}"
+
+
+def result_name(name: str, summary: dict) -> str:
+    """The name a result of scenario ``name`` is stored under: the scenario's own under its own
+    damping, else e.g. 'cartpole-fa-upright-damping-v-Kd2' (a result of its own, beside it)."""
+    law = SCENARIOS[name].law
+    if (summary["K_d"], summary["damping_on"]) == (law["K_d"], law.get("damping_on", "v")):
+        return name
+    return f"{name}-damping-{summary['damping_on']}-Kd{summary['K_d']:g}"
+
+
 def hold_last_finite(q: np.ndarray, q0) -> np.ndarray:
     """Configurations q (T, nq) of a prediction that may blow up, held at the last finite row from
     the first non-finite one on (at q0 when none is finite): a ghost stops where its model did."""

@@ -205,13 +205,6 @@ def control_results(store: Path, records: list[dict]) -> list[dict]:
     return out
 
 
-def _damping(c: dict) -> str:
-    """'K_d = 2 on p' of a control result (results written before the law was recorded: '')."""
-    if "K_d" not in c:
-        return ""
-    return f"K_d = {c['K_d']:g} on {'p' if c.get('damping_on') == 'p' else 'dq/dt'}"
-
-
 def _table_md(headers, rows) -> str:
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
@@ -347,9 +340,10 @@ def write(store, out_dir=None) -> Path:
     hnn_rows = [[r["family"], r["annulus_train"], r["annulus_prediction"], r["rectangle_train"],
                  r["rectangle_prediction"]] for r in hnns]
     hnn_worse = [[False] + ["(worse)" in c for c in r[1:]] for r in hnn_rows]
+    from symoden_bench import control    # here, not at the top: it imports torch
     c_headers = ["scenario", "controller from", "damping", "success", "time to target (s)",
                  "peak |u|", "effort", "video", "note"]
-    c_rows = [[c["scenario"], c["run"], _damping(c), c.get("success"),
+    c_rows = [[c["scenario"], c["run"], control.damping_text(c), c.get("success"),
                _fmt(c.get("time_to_target_s")),
                _fmt(c.get("peak_abs_u")), _fmt(c.get("effort")), ", ".join(c["videos"]) or "-",
                c.get("error") or c.get("video_error") or ""] for c in controls]
