@@ -31,6 +31,6 @@ class HNN(VectorField):
 
     def forward(self, x, u):
         H = linearize(self.net, x)           # dH/dx in closed form: no double backward to train
-        dH = H.vjp(torch.ones_like(H.out))
+        dH = H.grad()
         d = self.geometry.dof
         return torch.cat([dH[..., d:], -dH[..., :d]], dim=-1)

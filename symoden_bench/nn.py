@@ -13,6 +13,7 @@ from typing import Callable
 
 import torch
 from torch import nn
+from torch.autograd.function import once_differentiable
 
 # Subnormal floats (below 1.2e-38 in float32) appear as training goes on and make CPU arithmetic
 # on them many times slower: an unstructured SymODEN's task 2 update at epoch 480 took 2.78 s with
@@ -24,13 +25,18 @@ torch.set_flush_denormal(True)
 
 
 class Linearized:
-    """A function F at a point y: ``out`` = F(y), ``jvp(ydot)`` = (dF/dy) ydot (shaped as out) and
-    ``vjp(cot)`` = cot^T dF/dy (shaped as y), each differentiable in the parameters."""
+    """A function F at a point y: ``out`` = F(y), ``jvp(ydot)`` = (dF/dy) ydot (shaped as out),
+    ``vjp(cot)`` = cot^T dF/dy (shaped as y), and ``grad()`` = the vjp of an all-ones cotangent
+    (for a scalar F, its gradient), each differentiable in the parameters."""
 
-    __slots__ = ("out", "jvp", "vjp")
+    __slots__ = ("out", "jvp", "vjp", "_grad")
 
-    def __init__(self, out: torch.Tensor, jvp: Callable, vjp: Callable):
-        self.out, self.jvp, self.vjp = out, jvp, vjp
+    def __init__(self, out: torch.Tensor, jvp: Callable, vjp: Callable,
+                 grad: Callable | None = None):
+        self.out, self.jvp, self.vjp, self._grad = out, jvp, vjp, grad
+
+    def grad(self) -> torch.Tensor:
+        return self._grad() if self._grad is not None else self.vjp(torch.ones_like(self.out))
 
 
 # matrix products with both sides at least this wide run in `MLP.compute_dtype`; the thin
@@ -57,17 +63,10 @@ class MLP(nn.Module):
             nn.init.orthogonal_(layer.weight, gain=gain)
             nn.init.zeros_(layer.bias)
 
-    def _mm(self, a: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
-        """a @ W, in compute_dtype where both of W's sides are wide."""
-        low = self.compute_dtype
-        if low is None or low == W.dtype or min(W.shape) < _WIDE:
-            return a @ W
-        return (a.to(low) @ W.to(low)).to(W.dtype)
-
     def _affine(self, layer: nn.Linear, x: torch.Tensor) -> torch.Tensor:
         if self.compute_dtype is None:
             return layer(x)
-        return self._mm(x, layer.weight.T) + layer.bias
+        return _mm(self.compute_dtype, x, layer.weight.T, layer.weight) + layer.bias
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for layer in self.layers[:-1]:
@@ -75,31 +74,166 @@ class MLP(nn.Module):
         return self._affine(self.layers[-1], x)
 
     def linearize(self, x: torch.Tensor) -> Linearized:
-        """The network at x (B, in_dim) with its closed-form input derivatives: tanh' = 1 - tanh^2
-        at each hidden layer, kept from the forward pass."""
-        slopes = []
-        for layer in self.layers[:-1]:
-            x = torch.tanh(self._affine(layer, x))
-            slopes.append(1 - x * x)
-        out = self._affine(self.layers[-1], x)
-        weights = [layer.weight for layer in self.layers]
-        mm = self._mm
-
-        def jvp(xdot):
-            for W, s in zip(weights[:-1], slopes):
-                xdot = s * mm(xdot, W.T)
-            return mm(xdot, weights[-1].T)
-
-        def vjp(cot):
-            g = mm(cot, weights[-1])
-            for W, s in zip(reversed(weights[:-1]), reversed(slopes)):
-                g = mm(g * s, W)
-            return g
-        return Linearized(out, jvp, vjp)
+        """The network at x (B, in_dim) with its closed-form input derivatives. Each of the value,
+        the forward tangent and the vector-Jacobian product is one autograd node with a
+        hand-written backward (`_Value`, `_Tangent`, `_Cotangent`): the hidden activations h_k
+        are computed once and shared, tanh' = 1 - h_k^2 is never stored, and the parameter
+        gradient costs two matrix products per layer and chain with a few fused elementwise
+        passes, where autograd's own backward of the same ops made ~25 kernel calls per layer."""
+        low = self.compute_dtype
+        Wb = [t for layer in self.layers for t in (layer.weight, layer.bias)]
+        out, *hs = _Value.apply(low, x, *Wb)
+        Ws = Wb[0::2]
+        return Linearized(out, lambda xdot: _Tangent.apply(low, xdot, *hs, *Ws),
+                          lambda cot: _Cotangent.apply(low, cot, *hs, *Ws),
+                          lambda: _Cotangent.apply(low, None, *hs, *Ws))
 
     @property
     def widths(self) -> tuple[int, ...]:
         return (self.layers[0].in_features, *(layer.out_features for layer in self.layers))
+
+
+def _mm(low: torch.dtype | None, a: torch.Tensor, b: torch.Tensor, W: torch.Tensor):
+    """a @ b, in ``low`` (returned in a's dtype) where both sides of the layer's weight W are
+    wide: every product of a hidden-to-hidden layer, forward or backward, the same way."""
+    if low is None or low == a.dtype or min(W.shape) < _WIDE:
+        return a @ b
+    return (a.to(low) @ b.to(low)).to(a.dtype)
+
+
+def _affine(low, x, W, b):
+    """x W^T + b (bias fused into the product where it runs in x's dtype)."""
+    if low is None or low == x.dtype or min(W.shape) < _WIDE:
+        return torch.addmm(b, x, W.T)
+    return _mm(low, x, W.T, W).add_(b)
+
+
+_tanh_grad = torch.ops.aten.tanh_backward      # (g, h) -> g * (1 - h^2): tanh' from its output
+
+
+def _add(a, b):
+    return b if a is None else a if b is None else a + b
+
+
+# The three nodes of `MLP.linearize`, for a tanh MLP with weights W_1..W_{K+1} (W_k (out, in))
+# and hidden activations h_k = tanh(a_k), a_k = h_{k-1} W_k^T + b_k, h_0 = x:
+#   value      out = h_K W_{K+1}^T + b_{K+1}
+#   tangent    t_0 = xdot, t_k = (1 - h_k^2) (t_{k-1} W_k^T), jvp = t_K W_{K+1}^T
+#   cotangent  r_K = cot W_{K+1}, r_{k-1} = ((1 - h_k^2) r_k) W_k, vjp = r_0
+# The tangent and cotangent nodes take the h_k as inputs and return their gradients (through
+# tanh' = 1 - h^2), which autograd sums into the value node's backward. Their backwards are not
+# themselves differentiable (`once_differentiable`): nothing here differentiates twice.
+
+class _Value(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, low, x, *Wb):
+        Ws, bs = Wb[0::2], Wb[1::2]
+        h, hs = x, []
+        for W, b in zip(Ws[:-1], bs[:-1]):
+            h = torch.tanh_(_affine(low, h, W, b))
+            hs.append(h)
+        out = _affine(low, h, Ws[-1], bs[-1])
+        ctx.low = low
+        ctx.set_materialize_grads(False)
+        ctx.save_for_backward(x, *hs, *Ws)
+        return (out, *hs)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g_out, *g_hs):
+        x, *rest = ctx.saved_tensors
+        K = len(g_hs)
+        hs, Ws, low = [x, *rest[:K]], rest[K:], ctx.low
+        grads = [None] * (2 * (K + 1))
+        g = None
+        if g_out is not None:
+            grads[2 * K] = _mm(low, g_out.T, hs[K], Ws[K])
+            grads[2 * K + 1] = g_out.sum(0)
+            g = _mm(low, g_out, Ws[K], Ws[K])
+        for k in range(K, 0, -1):          # layer k: W_k = Ws[k - 1], h_k = hs[k]
+            g = _add(g, g_hs[k - 1])
+            if g is None:
+                continue
+            a_bar = _tanh_grad(g, hs[k])
+            grads[2 * k - 2] = _mm(low, a_bar.T, hs[k - 1], Ws[k - 1])
+            grads[2 * k - 1] = a_bar.sum(0)
+            g = _mm(low, a_bar, Ws[k - 1], Ws[k - 1]) if k > 1 or ctx.needs_input_grad[1] \
+                else None
+        return (None, g, *grads)
+
+
+class _Tangent(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, low, xdot, *hs_Ws):
+        K = (len(hs_Ws) - 1) // 2
+        hs, Ws = hs_Ws[:K], hs_Ws[K:]
+        t, ts, us = xdot, [xdot], []
+        for W, h in zip(Ws[:-1], hs):
+            u = _mm(low, t, W.T, W)
+            t = _tanh_grad(u, h)
+            us.append(u)
+            ts.append(t)
+        ctx.low = low
+        ctx.save_for_backward(*ts, *us, *hs, *Ws)
+        return _mm(low, t, Ws[-1].T, Ws[-1])
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g_j):
+        saved, low = ctx.saved_tensors, ctx.low
+        K = (len(saved) - 2) // 4
+        ts, us, hs, Ws = saved[:K + 1], saved[K + 1:2 * K + 1], saved[2 * K + 1:3 * K + 1], \
+            saved[3 * K + 1:]
+        gWs, ghs = [None] * (K + 1), [None] * K
+        gWs[K] = _mm(low, g_j.T, ts[K], Ws[K])
+        gt = _mm(low, g_j, Ws[K], Ws[K])
+        for k in range(K, 0, -1):          # t_k = (1 - h_k^2) u_k, u_k = t_{k-1} W_k^T
+            ghs[k - 1] = (us[k - 1] * gt).mul_(hs[k - 1]).mul_(-2)
+            gu = _tanh_grad(gt, hs[k - 1])
+            gWs[k - 1] = _mm(low, gu.T, ts[k - 1], Ws[k - 1])
+            gt = _mm(low, gu, Ws[k - 1], Ws[k - 1]) if k > 1 or ctx.needs_input_grad[1] \
+                else None
+        return (None, gt, *ghs, *gWs)
+
+
+class _Cotangent(torch.autograd.Function):
+    """cot None: the all-ones cotangent, whose r_K = sum of W_{K+1}'s rows is one row, broadcast
+    (no product, no (B, H) tensor)."""
+
+    @staticmethod
+    def forward(ctx, low, cot, *hs_Ws):
+        K = (len(hs_Ws) - 1) // 2
+        hs, Ws = hs_Ws[:K], hs_Ws[K:]
+        rs, es = [None] * K, [None] * K
+        r = Ws[K].sum(0, keepdim=True) if cot is None else _mm(low, cot, Ws[K], Ws[K])
+        for k in range(K, 0, -1):          # r_k -> e_k = (1 - h_k^2) r_k -> r_{k-1} = e_k W_k
+            rs[k - 1] = r
+            es[k - 1] = _tanh_grad(r.expand_as(hs[k - 1]), hs[k - 1])
+            r = _mm(low, es[k - 1], Ws[k - 1], Ws[k - 1])
+        ctx.low = low
+        ctx.save_for_backward(cot, *rs, *es, *hs, *Ws)
+        return r
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g_r):
+        saved, low = ctx.saved_tensors, ctx.low
+        K = (len(saved) - 2) // 4
+        cot, rs, es, hs, Ws = saved[0], saved[1:K + 1], saved[K + 1:2 * K + 1], \
+            saved[2 * K + 1:3 * K + 1], saved[3 * K + 1:]
+        gWs, ghs = [None] * (K + 1), [None] * K
+        for k in range(1, K + 1):          # g_r: the gradient of r_{k-1} = e_k W_k
+            gWs[k - 1] = _mm(low, es[k - 1].T, g_r, Ws[k - 1])
+            ge = _mm(low, g_r, Ws[k - 1].T, Ws[k - 1])
+            ghs[k - 1] = (ge * rs[k - 1]).mul_(hs[k - 1]).mul_(-2)
+            g_r = _tanh_grad(ge, hs[k - 1])
+        if cot is None:
+            gWs[K] = g_r.sum(0, keepdim=True).expand_as(Ws[K])
+            g_cot = None
+        else:
+            gWs[K] = _mm(low, cot.T, g_r, Ws[K])
+            g_cot = _mm(low, g_r, Ws[K].T, Ws[K]) if ctx.needs_input_grad[1] else None
+        return (None, g_cot, *ghs, *gWs)
 
 
 class PositiveDefinite(nn.Module):
@@ -137,7 +271,7 @@ class PositiveDefinite(nn.Module):
         eye = torch.eye(self.d, dtype=y.dtype, device=y.device)
         A = L @ L.transpose(-1, -2) + self.eps * eye
         if self.d == 1:
-            dL_dy = net.vjp(torch.ones_like(net.out))                   # (B, dy)
+            dL_dy = net.grad()                   # (B, dy)
             return Linearized(
                 A, lambda ydot: (2 * L[..., 0, 0] * (dL_dy * ydot).sum(-1))[..., None, None],
                 lambda C: (2 * C[..., 0, 0] * L[..., 0, 0]).unsqueeze(-1) * dL_dy)

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from symoden_bench import models, tasks
 from symoden_bench.field import Geometry
-from symoden_bench.nn import PositiveDefinite, set_compute_dtype
+from symoden_bench.nn import MLP, PositiveDefinite, set_compute_dtype
 from symoden_bench.solvers import odeint
 
 # REFERENCE.md, appendix A: parameters in millions, by paper task and family
@@ -203,6 +203,58 @@ def test_closed_form_derivatives_are_autograds(family, name, rng):
     assert torch.allclose(f1, f2, rtol=1e-10, atol=1e-12)
     assert (g1 - g2).norm() <= 1e-10 * g2.norm()
     assert g2.norm() > 0
+
+
+@pytest.mark.parametrize("hidden", [(5,), (5, 4, 6)])
+def test_mlp_linearization_and_its_backward_are_autograds(hidden):
+    """`MLP.linearize`'s value, tangent (jvp), cotangent (vjp) and all-ones cotangent (grad),
+    each a node with a hand-written backward, against torch.func's derivatives of the plain
+    forward (float64, 1e-12), and their own derivatives in every input and parameter against
+    finite differences (torch.autograd.gradcheck)."""
+    torch.manual_seed(0)
+    net = MLP(3, hidden, 2).double()
+    for p in net.parameters():                  # biases and weights away from their init
+        p.data.normal_(0, 0.7)
+    names = [n for n, _ in net.named_parameters()]
+    x, xdot, cot = (torch.randn(7, n, dtype=torch.float64) for n in (3, 3, 2))
+
+    def closed(x, xdot, cot, *params):
+        with _params(net, names, params):
+            lin = net.linearize(x)
+            return lin.out, lin.jvp(xdot), lin.vjp(cot), lin.grad()
+
+    params = [p.detach().clone().requires_grad_(True) for p in net.parameters()]
+    out, jvp, vjp, grad = closed(x, xdot, cot, *params)
+    f = net.forward
+    ref_out, ref_jvp = torch.func.jvp(f, (x,), (xdot,))
+    _, pull = torch.func.vjp(f, x)
+    assert torch.allclose(out, ref_out, rtol=1e-12, atol=1e-12)
+    assert torch.allclose(jvp, ref_jvp, rtol=1e-12, atol=1e-12)
+    assert torch.allclose(vjp, pull(cot)[0], rtol=1e-12, atol=1e-12)
+    assert torch.allclose(grad, pull(torch.ones_like(cot))[0], rtol=1e-12, atol=1e-12)
+    inputs = (x.requires_grad_(True), xdot.requires_grad_(True), cot.requires_grad_(True),
+              *params)
+    assert torch.autograd.gradcheck(closed, inputs)
+
+
+class _params:
+    """Within the block, a module's parameters are the given tensors (for gradcheck)."""
+
+    def __init__(self, module, names, tensors):
+        self.module, self.names, self.tensors = module, names, tensors
+
+    def __enter__(self):
+        self.saved = {}
+        for name, t in zip(self.names, self.tensors):
+            mod_name, _, attr = name.rpartition(".")
+            mod = self.module.get_submodule(mod_name)
+            self.saved[name] = mod._parameters[attr]
+            mod._parameters[attr] = t
+
+    def __exit__(self, *exc):
+        for name, p in self.saved.items():
+            mod_name, _, attr = name.rpartition(".")
+            self.module.get_submodule(mod_name)._parameters[attr] = p
 
 
 # measured (relative norms, field / gradient): symoden 0.009 / 0.012, geometric 0.010 / 0.010,

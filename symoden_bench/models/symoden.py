@@ -77,7 +77,7 @@ class SymODEN(_Hamiltonian):
     def hamiltonian_grads(self, y, p, M_inv: Linearized):
         # dH/dy at fixed p: vector-Jacobian products of M^-1 with p p^T / 2 and of V with 1
         V = linearize(self.V_net, y)
-        dH_dy = M_inv.vjp(0.5 * p.unsqueeze(-1) * p.unsqueeze(-2)) + V.vjp(torch.ones_like(V.out))
+        dH_dy = M_inv.vjp(0.5 * p.unsqueeze(-1) * p.unsqueeze(-2)) + V.grad()
         return dH_dy, (M_inv.out @ p.unsqueeze(-1)).squeeze(-1)
 
 
@@ -108,7 +108,7 @@ class Unstructured(_Hamiltonian):
 
     def hamiltonian_grads(self, y, p, M_inv):
         H = linearize(self.H_net, torch.cat([y, p], dim=-1))   # partials at (y, p), not via p(y)
-        dz = H.vjp(torch.ones_like(H.out))
+        dz = H.grad()
         return dz[..., :self.geometry.dy], dz[..., self.geometry.dy:]
 
 
@@ -125,4 +125,4 @@ class _Scalar(torch.nn.Module):
     def linearize(self, z):
         f = self.net.linearize(z)
         return Linearized(f.out.squeeze(-1), lambda zdot: f.jvp(zdot).squeeze(-1),
-                          lambda cot: f.vjp(cot.unsqueeze(-1)))
+                          lambda cot: f.vjp(cot.unsqueeze(-1)), f.grad)
