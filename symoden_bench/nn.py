@@ -64,9 +64,10 @@ class MLP(nn.Module):
             nn.init.zeros_(layer.bias)
 
     def _affine(self, layer: nn.Linear, x: torch.Tensor) -> torch.Tensor:
-        if self.compute_dtype is None:
+        low, W = self.compute_dtype, layer.weight
+        if low is None or low == W.dtype or min(W.shape) < _WIDE:
             return layer(x)
-        return _mm(self.compute_dtype, x, layer.weight.T, layer.weight) + layer.bias
+        return (x.to(low) @ W.T.to(low)).to(W.dtype) + layer.bias
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for layer in self.layers[:-1]:
@@ -77,35 +78,45 @@ class MLP(nn.Module):
         """The network at x (B, in_dim) with its closed-form input derivatives. Each of the value,
         the forward tangent and the vector-Jacobian product is one autograd node with a
         hand-written backward (`_Value`, `_Tangent`, `_Cotangent`): the hidden activations h_k
-        are computed once and shared, tanh' = 1 - h_k^2 is never stored, and the parameter
-        gradient costs two matrix products per layer and chain with a few fused elementwise
-        passes, where autograd's own backward of the same ops made ~25 kernel calls per layer."""
-        low = self.compute_dtype
+        are computed once and shared, tanh' = 1 - h_k^2 is never stored, the all-ones cotangent
+        (``grad``) needs no product, and in mixed precision every operand is cast once."""
         Wb = [t for layer in self.layers for t in (layer.weight, layer.bias)]
-        out, *hs = _Value.apply(low, x, *Wb)
         Ws = Wb[0::2]
-        return Linearized(out, lambda xdot: _Tangent.apply(low, xdot, *hs, *Ws),
-                          lambda cot: _Cotangent.apply(low, cot, *hs, *Ws),
-                          lambda: _Cotangent.apply(low, None, *hs, *Ws))
+        P = _Products(self.compute_dtype, Ws)
+        out, *hs = _Value.apply(P, x, *Wb)
+        return Linearized(out, lambda xdot: _Tangent.apply(P, xdot, *hs, *Ws),
+                          lambda cot: _Cotangent.apply(P, cot, *hs, *Ws),
+                          lambda: _Cotangent.apply(P, None, *hs, *Ws))
 
     @property
     def widths(self) -> tuple[int, ...]:
         return (self.layers[0].in_features, *(layer.out_features for layer in self.layers))
 
 
-def _mm(low: torch.dtype | None, a: torch.Tensor, b: torch.Tensor, W: torch.Tensor):
-    """a @ b, in ``low`` (returned in a's dtype) where both sides of the layer's weight W are
-    wide: every product of a hidden-to-hidden layer, forward or backward, the same way."""
-    if low is None or low == a.dtype or min(W.shape) < _WIDE:
-        return a @ b
-    return (a.to(low) @ b.to(low)).to(a.dtype)
+class _Products:
+    """How one linearization's matrix products run, layer by layer (k = 0..K for W_1..W_{K+1}):
+    in ``low[k]`` (None: the weights' dtype) and with the weights ``W[k]`` cast to it once."""
 
+    def __init__(self, low: torch.dtype | None, Ws):
+        self.dtype = Ws[0].dtype
+        self.low = [low if low is not None and low != W.dtype and min(W.shape) >= _WIDE
+                    else None for W in Ws]
+        with torch.no_grad():
+            self.W = [W.detach().to(lo) if lo else W.detach() for W, lo in zip(Ws, self.low)]
 
-def _affine(low, x, W, b):
-    """x W^T + b (bias fused into the product where it runs in x's dtype)."""
-    if low is None or low == x.dtype or min(W.shape) < _WIDE:
-        return torch.addmm(b, x, W.T)
-    return _mm(low, x, W.T, W).add_(b)
+    def cast(self, k: int, t: torch.Tensor) -> torch.Tensor:
+        """t as an operand of layer k's products."""
+        return t.to(self.low[k]) if self.low[k] else t
+
+    def mm(self, k: int, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """a @ b of cast operands, in the weights' dtype."""
+        return (a @ b).to(self.dtype) if self.low[k] else a @ b
+
+    def affine(self, k: int, x: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """x W_k^T + b_k of a cast operand x (the bias fused into the product when not low)."""
+        if self.low[k]:
+            return self.mm(k, x, self.W[k].T).add_(b)
+        return torch.addmm(b, x, self.W[k].T)
 
 
 _tanh_grad = torch.ops.aten.tanh_backward      # (g, h) -> g * (1 - h^2): tanh' from its output
@@ -122,77 +133,77 @@ def _add(a, b):
 #   cotangent  r_K = cot W_{K+1}, r_{k-1} = ((1 - h_k^2) r_k) W_k, vjp = r_0
 # The tangent and cotangent nodes take the h_k as inputs and return their gradients (through
 # tanh' = 1 - h^2), which autograd sums into the value node's backward. Their backwards are not
-# themselves differentiable (`once_differentiable`): nothing here differentiates twice.
+# themselves differentiable (`once_differentiable`): nothing here differentiates twice. Lists
+# are 0-based: Ws[k] = W_{k+1}, hs[k] = h_{k+1}, and each node saves its products' operands as
+# cast (``ins``, ``tins``, ``es``), so that the backward casts only the incoming gradients.
 
 class _Value(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, low, x, *Wb):
-        Ws, bs = Wb[0::2], Wb[1::2]
-        h, hs = x, []
-        for W, b in zip(Ws[:-1], bs[:-1]):
-            h = torch.tanh_(_affine(low, h, W, b))
-            hs.append(h)
-        out = _affine(low, h, Ws[-1], bs[-1])
-        ctx.low = low
+    def forward(ctx, P, x, *Wb):
+        bs, K = Wb[1::2], len(Wb) // 2 - 1
+        h, hs, ins = x, [], []
+        for k in range(K + 1):
+            ins.append(P.cast(k, h))
+            h = P.affine(k, ins[k], bs[k])
+            if k < K:
+                h = torch.tanh_(h)
+                hs.append(h)
+        ctx.P = P
         ctx.set_materialize_grads(False)
-        ctx.save_for_backward(x, *hs, *Ws)
-        return (out, *hs)
+        ctx.save_for_backward(*ins, *hs)
+        return (h, *hs)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g_out, *g_hs):
-        x, *rest = ctx.saved_tensors
-        K = len(g_hs)
-        hs, Ws, low = [x, *rest[:K]], rest[K:], ctx.low
+        P, K = ctx.P, len(g_hs)
+        ins, hs = ctx.saved_tensors[:K + 1], ctx.saved_tensors[K + 1:]
         grads = [None] * (2 * (K + 1))
         g = None
         if g_out is not None:
-            grads[2 * K] = _mm(low, g_out.T, hs[K], Ws[K])
-            grads[2 * K + 1] = g_out.sum(0)
-            g = _mm(low, g_out, Ws[K], Ws[K])
-        for k in range(K, 0, -1):          # layer k: W_k = Ws[k - 1], h_k = hs[k]
-            g = _add(g, g_hs[k - 1])
+            gc = P.cast(K, g_out)
+            grads[2 * K], grads[2 * K + 1] = P.mm(K, gc.T, ins[K]), g_out.sum(0)
+            g = P.mm(K, gc, P.W[K])
+        for k in range(K - 1, -1, -1):     # g: the gradient of h_{k+1}
+            g = _add(g, g_hs[k])
             if g is None:
                 continue
             a_bar = _tanh_grad(g, hs[k])
-            grads[2 * k - 2] = _mm(low, a_bar.T, hs[k - 1], Ws[k - 1])
-            grads[2 * k - 1] = a_bar.sum(0)
-            g = _mm(low, a_bar, Ws[k - 1], Ws[k - 1]) if k > 1 or ctx.needs_input_grad[1] \
-                else None
+            ac = P.cast(k, a_bar)
+            grads[2 * k], grads[2 * k + 1] = P.mm(k, ac.T, ins[k]), a_bar.sum(0)
+            g = P.mm(k, ac, P.W[k]) if k > 0 or ctx.needs_input_grad[1] else None
         return (None, g, *grads)
 
 
 class _Tangent(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, low, xdot, *hs_Ws):
+    def forward(ctx, P, xdot, *hs_Ws):
         K = (len(hs_Ws) - 1) // 2
-        hs, Ws = hs_Ws[:K], hs_Ws[K:]
-        t, ts, us = xdot, [xdot], []
-        for W, h in zip(Ws[:-1], hs):
-            u = _mm(low, t, W.T, W)
-            t = _tanh_grad(u, h)
-            us.append(u)
-            ts.append(t)
-        ctx.low = low
-        ctx.save_for_backward(*ts, *us, *hs, *Ws)
-        return _mm(low, t, Ws[-1].T, Ws[-1])
+        hs = hs_Ws[:K]
+        t, tins, us = xdot, [], []
+        for k in range(K):
+            tins.append(P.cast(k, t))
+            us.append(P.mm(k, tins[k], P.W[k].T))
+            t = _tanh_grad(us[k], hs[k])
+        tins.append(P.cast(K, t))
+        ctx.P = P
+        ctx.save_for_backward(*tins, *us, *hs)
+        return P.mm(K, tins[K], P.W[K].T)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g_j):
-        saved, low = ctx.saved_tensors, ctx.low
-        K = (len(saved) - 2) // 4
-        ts, us, hs, Ws = saved[:K + 1], saved[K + 1:2 * K + 1], saved[2 * K + 1:3 * K + 1], \
-            saved[3 * K + 1:]
+        P, saved = ctx.P, ctx.saved_tensors
+        K = (len(saved) - 1) // 3
+        tins, us, hs = saved[:K + 1], saved[K + 1:2 * K + 1], saved[2 * K + 1:]
         gWs, ghs = [None] * (K + 1), [None] * K
-        gWs[K] = _mm(low, g_j.T, ts[K], Ws[K])
-        gt = _mm(low, g_j, Ws[K], Ws[K])
-        for k in range(K, 0, -1):          # t_k = (1 - h_k^2) u_k, u_k = t_{k-1} W_k^T
-            ghs[k - 1] = (us[k - 1] * gt).mul_(hs[k - 1]).mul_(-2)
-            gu = _tanh_grad(gt, hs[k - 1])
-            gWs[k - 1] = _mm(low, gu.T, ts[k - 1], Ws[k - 1])
-            gt = _mm(low, gu, Ws[k - 1], Ws[k - 1]) if k > 1 or ctx.needs_input_grad[1] \
-                else None
+        gc = P.cast(K, g_j)
+        gWs[K], gt = P.mm(K, gc.T, tins[K]), P.mm(K, gc, P.W[K])
+        for k in range(K - 1, -1, -1):     # t_{k+1} = (1 - h^2) u, u = t_k W_{k+1}^T
+            ghs[k] = (us[k] * gt).mul_(hs[k]).mul_(-2)
+            gc = P.cast(k, _tanh_grad(gt, hs[k]))
+            gWs[k] = P.mm(k, gc.T, tins[k])
+            gt = P.mm(k, gc, P.W[k]) if k > 0 or ctx.needs_input_grad[1] else None
         return (None, gt, *ghs, *gWs)
 
 
@@ -201,38 +212,40 @@ class _Cotangent(torch.autograd.Function):
     (no product, no (B, H) tensor)."""
 
     @staticmethod
-    def forward(ctx, low, cot, *hs_Ws):
+    def forward(ctx, P, cot, *hs_Ws):
         K = (len(hs_Ws) - 1) // 2
-        hs, Ws = hs_Ws[:K], hs_Ws[K:]
+        hs, W_out = hs_Ws[:K], hs_Ws[-1]
         rs, es = [None] * K, [None] * K
-        r = Ws[K].sum(0, keepdim=True) if cot is None else _mm(low, cot, Ws[K], Ws[K])
-        for k in range(K, 0, -1):          # r_k -> e_k = (1 - h_k^2) r_k -> r_{k-1} = e_k W_k
-            rs[k - 1] = r
-            es[k - 1] = _tanh_grad(r.expand_as(hs[k - 1]), hs[k - 1])
-            r = _mm(low, es[k - 1], Ws[k - 1], Ws[k - 1])
-        ctx.low = low
-        ctx.save_for_backward(cot, *rs, *es, *hs, *Ws)
+        r = W_out.sum(0, keepdim=True) if cot is None else P.mm(K, P.cast(K, cot), P.W[K])
+        for k in range(K - 1, -1, -1):     # r -> e = (1 - h^2) r -> the next r = e W_{k+1}
+            rs[k] = r
+            es[k] = P.cast(k, _tanh_grad(r.expand_as(hs[k]), hs[k]))
+            r = P.mm(k, es[k], P.W[k])
+        ctx.P = P
+        ctx.save_for_backward(cot, *rs, *es, *hs)
         return r
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g_r):
-        saved, low = ctx.saved_tensors, ctx.low
-        K = (len(saved) - 2) // 4
-        cot, rs, es, hs, Ws = saved[0], saved[1:K + 1], saved[K + 1:2 * K + 1], \
-            saved[2 * K + 1:3 * K + 1], saved[3 * K + 1:]
+        P, saved = ctx.P, ctx.saved_tensors
+        K = (len(saved) - 1) // 3
+        cot, rs, es, hs = saved[0], saved[1:K + 1], saved[K + 1:2 * K + 1], saved[2 * K + 1:]
         gWs, ghs = [None] * (K + 1), [None] * K
-        for k in range(1, K + 1):          # g_r: the gradient of r_{k-1} = e_k W_k
-            gWs[k - 1] = _mm(low, es[k - 1].T, g_r, Ws[k - 1])
-            ge = _mm(low, g_r, Ws[k - 1].T, Ws[k - 1])
-            ghs[k - 1] = (ge * rs[k - 1]).mul_(hs[k - 1]).mul_(-2)
-            g_r = _tanh_grad(ge, hs[k - 1])
+        for k in range(K):                 # g_r: the gradient of e_{k+1} W_{k+1}
+            gc = P.cast(k, g_r)
+            gWs[k] = P.mm(k, es[k].T, gc)
+            ge = P.mm(k, gc, P.W[k].T)
+            ghs[k] = (ge * rs[k]).mul_(hs[k]).mul_(-2)
+            g_r = _tanh_grad(ge, hs[k])
+        g_cot = None
         if cot is None:
-            gWs[K] = g_r.sum(0, keepdim=True).expand_as(Ws[K])
-            g_cot = None
+            gWs[K] = g_r.sum(0, keepdim=True).expand(P.W[K].shape)
         else:
-            gWs[K] = _mm(low, cot.T, g_r, Ws[K])
-            g_cot = _mm(low, g_r, Ws[K].T, Ws[K]) if ctx.needs_input_grad[1] else None
+            gc, cc = P.cast(K, g_r), P.cast(K, cot)
+            gWs[K] = P.mm(K, cc.T, gc)
+            if ctx.needs_input_grad[1]:
+                g_cot = P.mm(K, gc, P.W[K].T)
         return (None, g_cot, *ghs, *gWs)
 
 
