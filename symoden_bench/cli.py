@@ -346,6 +346,20 @@ def _bench(args) -> int:
     return rc
 
 
+def _profile(args) -> int:
+    import torch
+
+    from symoden_bench import models, profiling, tasks
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if not models.supports(args.model, tasks.get(args.task)):
+        raise ValueError(f"model family {args.model!r} does not support task {args.task!r}")
+    p = profiling.profile_update(args.task, args.model, args.precision, repeats=args.repeats)
+    print(p.table(top=args.top))
+    return 0
+
+
 def _batch(text: str):
     if text in ("group", "full"):
         return text
@@ -543,6 +557,25 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--storage", metavar="DIR", help="where saved runs live (default: "
                                                     "docs/benchmarks of the checkout)")
     b.set_defaults(func=_bench)
+
+    pr = sub.add_parser(
+        "profile", help="where one training update's time goes, by kind of operation",
+        description="Time every operation of one training update at the paper's settings (one "
+                    "control group's windows, a fresh model), grouped by kind: wide and thin "
+                    "matrix products (with their achieved GFLOP/s), large and small other "
+                    "operations, and the time outside operations (Python, autograd). CPU.")
+    pr.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK",
+                    help=f"one of: {', '.join(tasks.names(True))}")
+    pr.add_argument("--model", default="symoden", choices=models.names(), metavar="FAMILY",
+                    help=f"one of: {', '.join(models.names())} (default: symoden)")
+    pr.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
+                    help="float32 (default) or bfloat16 mixed precision")
+    pr.add_argument("--repeats", type=_count(1), default=3,
+                    help="updates timed (default: 3, after 2 of warm-up)")
+    pr.add_argument("--threads", type=_count(1), help="torch threads (default: torch's)")
+    pr.add_argument("--top", type=_count(0), default=12,
+                    help="operations listed by time (default: 12)")
+    pr.set_defaults(func=_profile)
 
     r = sub.add_parser("render", help="video of a ground-truth test trajectory (+ a model's ghost)",
                        description="Render a test trajectory of a task from MuJoCo off-screen, "

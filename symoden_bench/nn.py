@@ -309,6 +309,8 @@ def set_compute_dtype(module: nn.Module, dtype: torch.dtype | None) -> None:
 def _scatter_tril(entries, d, rows, cols):
     """(..., d (d + 1) / 2) entries into (..., d, d) lower-triangular matrices (differentiable,
     forward-mode included)."""
+    if d == 1:
+        return entries.unsqueeze(-1)
     flat = rows * d + cols
     out = entries.new_zeros(*entries.shape[:-1], d * d)
     out = out.index_add(-1, flat, entries)

@@ -194,6 +194,41 @@ def loss_fn(model, x0, target, u, dt, solver, fits):
     return (pred[1:].transpose(0, 1) - target).pow(2).mean()
 
 
+def group_update(task_name: str, family: str = "symoden", precision: str = "float32",
+                 group: int | None = None, n_train: int = 64, dtype=torch.float32,
+                 seed: int = 0):
+    """One Adam update of a fresh model (``seed``, the paper's widths and per-task lr and weight
+    decay) over one control group's windows (default: group 1, the first forced one; HNN: its
+    derivative points), as `train` makes its updates; for benchmarks and profiling. Returns
+    (update, model, (x0, target, u), task); ``update()`` returns the loss before the step.
+    ``precision="bfloat16"``: mixed precision (`symoden_bench.nn.set_compute_dtype`)."""
+    task = tasks.get(task_name)
+    config = TrainConfig(task=task.name, model=family, n_train=n_train).resolved()
+    ds = data.load(task, n_train=n_train)
+    torch.manual_seed(seed)
+    model = models.build(family, task).to(dtype)
+    set_compute_dtype(model, torch.bfloat16 if precision == "bfloat16" else None)
+    x0, target, u, g = (torch.as_tensor(a) for a in training_batches(config, ds))
+    fits = type(model).fits
+    if group is None:
+        group = 0 if fits == "derivative" else 1
+    idx = torch.nonzero(g == group).squeeze(-1)
+    if len(idx) == 0:
+        raise ValueError(f"{task.name} has no control group {group} (groups 0.."
+                         f"{int(g.max())})")
+    x0, target, u = (a[idx].to(dtype) for a in (x0, target, u))
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr,
+                           weight_decay=config.weight_decay)
+
+    def update():
+        loss = loss_fn(model, x0, target, u, task.dt, config.solver, fits)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        return loss.detach()
+    return update, model, (x0, target, u), task
+
+
 def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
           save_every: int = 10, on_epoch=None, resume: bool = False) -> Run:
     """Train one model and store the run in ``out_dir``: config.json, history.json, model.pt,

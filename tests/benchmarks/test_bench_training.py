@@ -26,9 +26,8 @@ import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from symoden_bench import data, models, tasks
 from symoden_bench.nn import set_compute_dtype
-from symoden_bench.train import TrainConfig, loss_fn, training_batches
+from symoden_bench.train import group_update, loss_fn
 from tests.benchmarks.reference import ReferenceField, reference_loss
 
 TASKS = ("pendulum-embed", "cartpole")
@@ -40,14 +39,8 @@ METHODS = ("fast", "fast-bf16", pytest.param("fast-compiled", marks=pytest.mark.
 
 def _group(name, dtype, group=1):
     """A fresh SymODEN (seed 0, the paper's widths) and one control group's windows."""
-    task = tasks.get(name)
-    ds = data.load(task, n_train=64)
-    torch.manual_seed(0)
-    model = models.build("symoden", task).to(dtype)
-    x0, target, u, g = (torch.as_tensor(a) for a in
-                        training_batches(TrainConfig(task=name, model="symoden").resolved(), ds))
-    idx = torch.nonzero(g == group).squeeze(-1)
-    return task, model, x0[idx].to(dtype), target[idx].to(dtype), u[idx].to(dtype)
+    _, model, (x0, target, u), task = group_update(name, "symoden", group=group, dtype=dtype)
+    return task, model, x0, target, u
 
 
 def _fit_model(method, model):

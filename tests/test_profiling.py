@@ -1,0 +1,42 @@
+"""The operation timer behind ``symoden-bench profile``: it sees every operation of a call, with
+the right kinds and FLOP counts."""
+
+import torch
+
+from symoden_bench import profiling
+from symoden_bench.nn import MLP
+
+
+def test_an_mlp_forward_is_its_products_and_tanhs():
+    """A 3 -> 64 -> 64 -> 2 tanh MLP on 2048 points: three addmm (one wide: 64 x 64, two thin),
+    two tanh on (2048, 64) tensors (large), and FLOPs 2 * 2048 * (3*64 + 64*64 + 64*2)."""
+    torch.manual_seed(0)
+    net, x = MLP(3, (64, 64), 2), torch.randn(2048, 3)
+    with torch.no_grad():
+        p = profiling.op_times(lambda: net(x), repeats=2, warmup=1)
+    kinds = p.by_kind()
+    assert kinds["wide matmul"][0] == 1
+    assert kinds["wide matmul"][2] == 2 * 2048 * 64 * 64
+    assert kinds["thin matmul"][0] == 2
+    assert kinds["thin matmul"][2] == 2 * 2048 * (3 * 64 + 64 * 2)
+    calls = {}
+    for (name, _), (n, _) in p.ops.items():
+        calls[name] = calls.get(name, 0) + n / p.repeats
+    assert calls["addmm"] == 3 and calls["tanh"] == 2
+    assert kinds["large other (elementwise, casts, sums)"][0] == 2
+    assert abs(sum(s for _, s, _ in kinds.values()) - p.op_s) < 1e-12
+    assert 0 < p.op_s and 0 < p.wall_s
+
+
+def test_profile_of_a_training_update_counts_the_fields_products():
+    """One SymODEN update on task 2 (RK4, tau = 3: 12 field evaluations): the M^-1 network's
+    300 x 300 layer is in 6 products per evaluation (value and cotangent forward, 2 backward each),
+    72 in all; the table names every kind."""
+    p = profiling.profile_update("pendulum-embed", repeats=1)
+    n300 = sum(n for (name, shapes), (n, _) in p.ops.items()
+               if name in ("mm", "addmm") and (300, 300) in shapes or
+               name == "mm" and shapes == ((300, 1088), (1088, 300)))
+    assert n300 == 72
+    text = p.table()
+    for kind in ("wide matmul", "thin matmul", "large other", "small other", "outside"):
+        assert kind in text
