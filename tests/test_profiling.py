@@ -40,3 +40,15 @@ def test_profile_of_a_training_update_counts_the_fields_products():
     text = p.table()
     for kind in ("wide matmul", "thin matmul", "large other", "small other", "outside"):
         assert kind in text
+
+
+def test_profile_command(capsys):
+    """``symoden-bench profile`` prints the table; a family the task cannot take is an error
+    (exit 1), said in one line."""
+    from symoden_bench import cli
+
+    assert cli.main(["profile", "--task", "pendulum-qp", "--repeats", "1", "--top", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "symoden on pendulum-qp" in out and "wide matmul" in out
+    assert cli.main(["profile", "--task", "pendulum-qp", "--model", "geometric"]) == 1
+    assert "does not support" in capsys.readouterr().err
