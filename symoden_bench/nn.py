@@ -2,9 +2,11 @@
 Imports neither the SymODEN models nor ``baselines`` (both import this).
 
 Both blocks can `linearize`: return their value at y with closed-form input derivatives (a
-forward tangent and a vector-Jacobian product), built from ordinary differentiable ops. A vector
-field that needs dH/dy or d/dt(M^-1) then costs one forward and one backward pass for the
-parameter gradient, instead of the double (or triple) backward of autograd with create_graph.
+forward tangent and a vector-Jacobian product). A vector field that needs dH/dy or d/dt(M^-1) then
+costs one forward and one backward pass for the parameter gradient, instead of the double (or
+triple) backward of autograd with create_graph. The MLP's are autograd nodes with hand-written
+backwards, differentiable once: a second derivative through a linearized network (a Hessian of
+a learned field, say) raises; a network's plain ``forward`` is ordinary autograd throughout.
 """
 
 from __future__ import annotations
