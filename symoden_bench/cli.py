@@ -265,7 +265,8 @@ _BENCH_FILES = {"training": "test_bench_training.py", "convergence": "test_bench
 
 def _bench_table(results: dict) -> str:
     """A readable table of a pytest-benchmark JSON: time per call, the ratio to the fastest of
-    its group, GFLOP/s where the benchmark counted its FLOPs, and peak memory."""
+    its group, the speed-up over the group's reference method where it has one, GFLOP/s where
+    the benchmark counted its FLOPs, and peak memory."""
     by_group = {}
     for b in results["benchmarks"]:
         by_group.setdefault(b["group"] or "", []).append(b)
@@ -273,13 +274,21 @@ def _bench_table(results: dict) -> str:
               for b in results["benchmarks"]
               if b["name"].startswith("test_matmul") and "float32" in b["name"]}
     matmul32 = max(matmul.values(), default=None)
+
+    def cost(b):          # time-to-target runs: the training seconds, evaluation left out
+        return b.get("extra_info", {}).get("train_s") or b["stats"]["mean"]
+
     lines = []
     for group, bs in by_group.items():
         lines.append(f"\n{group}")
         best = min(b["stats"]["mean"] for b in bs)
+        reference = next((b for b in bs if b["name"].endswith(("-reference]", "[reference]"))),
+                         None)
         for b in sorted(bs, key=lambda b: b["stats"]["mean"]):
             mean, info = b["stats"]["mean"], b.get("extra_info", {})
             extra = []
+            if reference is not None and b is not reference:
+                extra.append(f"{cost(reference) / cost(b):5.2f}x faster than the reference")
             if "flops" in info:
                 gf = info["flops"] / mean / 1e9
                 extra.append(f"{gf:7.1f} GFLOP/s")

@@ -52,3 +52,23 @@ def test_profile_command(capsys):
     assert "symoden on pendulum-qp" in out and "wide matmul" in out
     assert cli.main(["profile", "--task", "pendulum-qp", "--model", "geometric"]) == 1
     assert "does not support" in capsys.readouterr().err
+
+
+def test_bench_table_states_each_rows_speed_up_over_the_reference():
+    """``symoden-bench bench`` prints, beside each training row, its speed-up over the
+    reference method measured in the same run (and none for the reference itself); for
+    time-to-target rows, over the training seconds (evaluation left out)."""
+    from symoden_bench.cli import _bench_table
+
+    def row(name, group, mean, **info):
+        return {"name": name, "group": group, "stats": {"mean": mean}, "extra_info": info}
+    results = {"benchmarks": [
+        row("test_training_update[cartpole-fast]", "update", 0.25),
+        row("test_training_update[cartpole-reference]", "update", 1.0),
+        row("test_time_to_paper_test_error[fast-tuned]", "target", 30.0, train_s=10.0),
+        row("test_time_to_paper_test_error[reference]", "target", 100.0, train_s=90.0)]}
+    lines = _bench_table(results).splitlines()
+    fast = next(ln for ln in lines if "cartpole-fast]" in ln)
+    assert "4.00x faster than the reference" in fast
+    assert "faster" not in next(ln for ln in lines if "cartpole-reference]" in ln)
+    assert "9.00x faster than the reference" in next(ln for ln in lines if "fast-tuned" in ln)
