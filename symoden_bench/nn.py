@@ -66,8 +66,9 @@ class MLP(nn.Module):
             nn.init.zeros_(layer.bias)
 
     def _affine(self, layer: nn.Linear, x: torch.Tensor) -> torch.Tensor:
-        low, W = self.compute_dtype, layer.weight
-        if low is None or low == W.dtype or min(W.shape) < _WIDE:
+        W = layer.weight
+        low = _low_for(self.compute_dtype, W)
+        if low is None:
             return layer(x)
         return (x.to(low) @ W.T.to(low)).to(W.dtype) + layer.bias
 
@@ -95,14 +96,19 @@ class MLP(nn.Module):
         return (self.layers[0].in_features, *(layer.out_features for layer in self.layers))
 
 
+def _low_for(low: torch.dtype | None, W: torch.Tensor) -> torch.dtype | None:
+    """The dtype a layer of weight W runs its products in: ``low`` where it differs from W's and
+    both of W's sides are wide, else None (W's own)."""
+    return low if low is not None and low != W.dtype and min(W.shape) >= _WIDE else None
+
+
 class _Products:
     """How one linearization's matrix products run, layer by layer (k = 0..K for W_1..W_{K+1}):
     in ``low[k]`` (None: the weights' dtype) and with the weights ``W[k]`` cast to it once."""
 
     def __init__(self, low: torch.dtype | None, Ws):
         self.dtype = Ws[0].dtype
-        self.low = [low if low is not None and low != W.dtype and min(W.shape) >= _WIDE
-                    else None for W in Ws]
+        self.low = [_low_for(low, W) for W in Ws]
         with torch.no_grad():
             self.W = [W.detach().to(lo) if lo else W.detach() for W, lo in zip(Ws, self.low)]
 
@@ -122,6 +128,11 @@ class _Products:
 
 
 _tanh_grad = torch.ops.aten.tanh_backward      # (g, h) -> g * (1 - h^2): tanh' from its output
+
+
+def _slope_grad(a, g, h):
+    """The gradient in h of (1 - h^2) a, given the gradient g of that product: -2 h a g."""
+    return torch.mul(a, g).mul_(h).mul_(-2)
 
 
 def _add(a, b):
@@ -202,7 +213,7 @@ class _Tangent(torch.autograd.Function):
         gc = P.cast(K, g_j)
         gWs[K], gt = P.mm(K, gc.T, tins[K]), P.mm(K, gc, P.W[K])
         for k in range(K - 1, -1, -1):     # t_{k+1} = (1 - h^2) u, u = t_k W_{k+1}^T
-            ghs[k] = (us[k] * gt).mul_(hs[k]).mul_(-2)
+            ghs[k] = _slope_grad(us[k], gt, hs[k])
             gc = P.cast(k, _tanh_grad(gt, hs[k]))
             gWs[k] = P.mm(k, gc.T, tins[k])
             gt = P.mm(k, gc, P.W[k]) if k > 0 or ctx.needs_input_grad[1] else None
@@ -238,7 +249,7 @@ class _Cotangent(torch.autograd.Function):
             gc = P.cast(k, g_r)
             gWs[k] = P.mm(k, es[k].T, gc)
             ge = P.mm(k, gc, P.W[k].T)
-            ghs[k] = (ge * rs[k]).mul_(hs[k]).mul_(-2)
+            ghs[k] = _slope_grad(rs[k], ge, hs[k])
             g_r = _tanh_grad(ge, hs[k])
         g_cot = None
         if cot is None:
