@@ -91,6 +91,7 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
     from symoden_bench.train import Diverged, train
 
     torch.set_num_threads(threads)
+    peak_scope = _reset_peak()
     run_dir = Path(run_dir)
     s = RunSpec.from_dict(spec)
     checkpoint = run_dir / "checkpoint.pt"
@@ -124,10 +125,32 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
         (run_dir / "traceback.txt").write_text(traceback.format_exc())
         result.update(status="failed", reason=f"{type(e).__name__}: {e}")
     result["wall_s"] = time.time() - t0
-    import resource       # the worker's peak so far: an upper bound when it ran earlier runs
-    result["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    result["peak_rss_MiB"], result["peak_rss_scope"] = _peak_MiB(), peak_scope
     write_json(run_dir / "result.json", result)
     return result
+
+
+def _reset_peak() -> str:
+    """Reset this process's peak resident memory (Linux: ``/proc/self/clear_refs``), so that a
+    pool worker's peak after a run is that run's own. Returns what `_peak_MiB` will measure:
+    ``"run"``, or ``"process"`` (every run the worker did so far) where it cannot be reset."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return "run"
+    except OSError:
+        return "process"
+
+
+def _peak_MiB() -> float:
+    """Peak resident memory (MiB) since `_reset_peak`, or of the process where none was."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 @dataclass

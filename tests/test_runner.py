@@ -34,6 +34,10 @@ def test_presets_load_and_expand():
     assert len({r.id for r in paper}) == 45
     tau = sweep.load("tau").runs()
     assert [r.config.tau for r in tau] == [1, 2, 3, 4, 5]
+    # appendix D: 25 trajectories of 45 points, tau = 1 (the finite difference's counterpart)
+    ablation = sweep.load("hnn").runs()
+    assert len(ablation) == 4
+    assert all(r.config.n_train == 25 and r.config.tau == 1 for r in ablation)
     # HNN fits derivatives: no horizon, so one run however many taus the sweep lists
     hnn = sweep.load("smoke", ["sweep.tau=[1, 2, 3]", "sweep.models=[\"hnn\"]"]).runs()
     assert len(hnn) == 1
@@ -209,3 +213,18 @@ def test_a_control_section_drives_each_learned_model_once(tmp_path, monkeypatch)
     assert failed == {"success": False,
                       "error": "FloatingPointError: the controller gave a non-finite u = [nan] "
                                "at step 3"}
+
+
+def test_a_runs_peak_memory_is_its_own_not_the_workers(tmp_path):
+    # a pool worker runs many runs: the peak it reports after each must not carry an earlier
+    # run's. Touch 400 MiB, free it, reset: the peak read afterwards is far below it
+    import numpy as np
+    big = np.ones(400 * 2**20 // 8)
+    before = runner._peak_MiB()
+    del big
+    assert before > 400
+    assert runner._reset_peak() == "run"
+    small = np.ones(2**20)
+    after = runner._peak_MiB()
+    assert after < before - 300, (before, after)
+    del small
