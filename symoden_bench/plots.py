@@ -156,3 +156,32 @@ def _save(fig, path) -> Path:
     finally:
         plt.close(fig)
     return path
+
+
+def paper_figure(cells: list[dict], path) -> Path:
+    """Ours against the paper's, one point per cell of the appendix table (log-log, one panel per
+    split, the diagonal y = x: below it ours is lower). ``cells``: dicts with ``split``,
+    ``family``, ``paper_task``, ``mean`` (ours) and ``paper_mean``."""
+    plt = _pyplot()
+    splits = list(dict.fromkeys(c["split"] for c in cells))
+    families = list(dict.fromkeys(c["family"] for c in cells))
+    fig, axes = plt.subplots(1, len(splits), figsize=(3.8 * len(splits), 3.6),
+                             constrained_layout=True, squeeze=False)
+    for ax, split in zip(axes[0], splits):
+        mine = [c for c in cells if c["split"] == split]
+        both = [v for c in mine for v in (c["mean"], c["paper_mean"])]
+        lo, hi = min(both) / 3, max(both) * 3
+        ax.loglog([lo, hi], [lo, hi], color="0.6", lw=1, zorder=0)
+        for k, family in enumerate(families):
+            pts = [c for c in mine if c["family"] == family]
+            if not pts:
+                continue
+            ax.scatter([c["paper_mean"] for c in pts], [c["mean"] for c in pts], s=28,
+                       color=f"C{k}", marker="osD^v"[k % 5], label=family)
+            for c in pts:
+                ax.annotate(str(c["paper_task"]), (c["paper_mean"], c["mean"]), fontsize=7,
+                            xytext=(3, 3), textcoords="offset points")
+        ax.set(xlim=(lo, hi), ylim=(lo, hi), xlabel="the paper's error", ylabel="ours",
+               title=f"{split} error (labels: task)")
+    axes[0][0].legend(frameon=False, fontsize=8)
+    return _save(fig, path)

@@ -6,9 +6,11 @@ dependency. Writes ``report.md``, a self-contained ``report.html`` (figures inli
     >>> from symoden_bench import report
     >>> report.write("results/quick")           # -> results/quick/report/
 
-Seeds: a cell is the mean over seeds of the per-seed mean error, "+-" the std over seeds (with
-one seed: the per-trajectory std, in brackets); it is marked worse when that mean exceeds the
-paper's mean.
+A cell of the tables is ours (the mean over seeds of each seed's mean per-trajectory error,
+"+-" the std over seeds where there are several), the paper's mean, and their ratio, each in a
+column of its own; the lowest error of each row is marked. A cell without a finished run says
+why: ``failed``, ``diverged``, ``unfinished`` (running or interrupted), ``damaged`` (a file of
+the run unreadable) or ``missing`` (a run its sweeps list that has no folder).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import json
 import math
 import os
 import re
+import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -63,6 +66,12 @@ def collect(store) -> list[dict]:
         rec.update(updates=meta.get("updates"), n_params=meta.get("n_params"),
                    device=meta.get("device"), threads=meta.get("threads"))
         m = _read(d / "metrics.json") if rec["status"] == "finished" else None
+        if rec["status"] == "finished" and spec.get(
+                "evaluate", True) and not _complete_metrics(m):
+            rec.update(status="damaged", reason="metrics.json missing or unreadable")
+            print(f"warning: {d / 'metrics.json'}: missing or unreadable; the run is reported "
+                  f"as damaged (rerun the sweep to redo it)", file=sys.stderr)
+            m = None
         if m:
             for s in SPLITS:
                 rec[f"{s}_mean"], rec[f"{s}_std"] = m[s]["mean"], m[s]["std"]
@@ -76,7 +85,34 @@ def collect(store) -> list[dict]:
                     rec[k] = m["learned"][k]
             rec["_metrics"] = d / "metrics.json"
         records.append(rec)
+    present = {r["id"] for r in records}
+    for run_id in _listed_runs(store):
+        if run_id not in present:
+            records.append(_missing(run_id))
     return records
+
+
+def _complete_metrics(m) -> bool:
+    return isinstance(m, dict) and all(
+        isinstance(m.get(s), dict) and isinstance(m[s].get("mean"), (int, float))
+        for s in SPLITS)
+
+
+def _listed_runs(store: Path) -> list[str]:
+    """Every run id the store's sweeps listed, in order, once."""
+    info = _read(store / "store.json") or {}
+    return list(dict.fromkeys(i for sw in info.get("sweeps", []) for i in sw.get("runs", [])))
+
+
+def _missing(run_id: str) -> dict:
+    """The record of a run a sweep listed that has no folder, from its id
+    (``task.family.nN.tauT.sS.hash``)."""
+    task, family, n, tau, seed, _ = run_id.split(".")
+    return {"id": run_id, "task": task, "family": family, "external": False,
+            "n_train": int(n[1:]), "tau": int(tau[3:]), "seed": int(seed[1:]), "epochs": None,
+            "status": "missing", "reason": "listed by a sweep, no folder", "wall_s": None,
+            "peak_rss_MiB": None, "train_wall_s": None, "updates": None, "n_params": None,
+            "device": None, "threads": None}
 
 
 def aggregate(records: list[dict]) -> list[dict]:
@@ -113,16 +149,58 @@ def _fmt(x) -> str:
     return f"{x:.3g}" if abs(x) < 1e4 else f"{x:.3e}"
 
 
-def _cell(g: dict, split: str) -> str:
+def _ours(g: dict, split: str) -> str:
     seed_std = g[f"{split}_seed_std"]
-    spread = f" +- {_fmt(seed_std)}" if seed_std is not None else ""
-    return f"{_fmt(g[f'{split}_mean'])}{spread} [{_fmt(g[f'{split}_traj_std'])}]"
+    return _fmt(g[f"{split}_mean"]) + (f" +- {_fmt(seed_std)}" if seed_std is not None else "")
 
 
-def headline(groups: list[dict]) -> list[dict]:
-    """The appendix table: per task, split and family, our cell, the paper's and whether ours is
-    worse. Per task and family the group at the paper's settings (64, tau 3) if there is one,
-    else the one with the largest budget."""
+def _ratio(ours, ref) -> float | None:
+    if ours is None or not ref or not math.isfinite(ours):
+        return None
+    return ours / ref
+
+
+def _fmt_ratio(r) -> str:
+    if r is None:
+        return "-"
+    return f"{r:.2g}x" if r < 10 else f"{r:.0f}x"
+
+
+_STATUS_RANK = ("failed", "diverged", "damaged", "unfinished", "missing")
+
+
+def _unscored(records, keep) -> dict:
+    """(key -> status) of the cells with runs but none finished: the worst of their states."""
+    out = {}
+    for r in records:
+        if r["status"] in _STATUS_RANK and keep(r):
+            key = (r["task"], r["family"])
+            rank = _STATUS_RANK.index(r["status"])
+            if key not in out or rank < _STATUS_RANK.index(out[key]):
+                out[key] = r["status"]
+    return out
+
+
+def _mark_best(rows: list[dict], by: tuple[str, ...]) -> None:
+    """Set ``best`` on the row of lowest ``mean`` among the rows that agree on ``by``."""
+    lowest = {}
+    for r in rows:
+        r["best"] = False
+        if r["mean"] is not None and math.isfinite(r["mean"]):
+            k = tuple(r[b] for b in by)
+            if k not in lowest or r["mean"] < lowest[k]["mean"]:
+                lowest[k] = r
+    for r in lowest.values():
+        r["best"] = True
+
+
+def headline(groups: list[dict], records: list[dict] = ()) -> list[dict]:
+    """The appendix table, one row per task, family and split: ours (``mean``, ``seed_std``,
+    ``traj_std``, ``cell``), the paper's (``paper_mean``, ``paper_std``), ``ratio`` of the means,
+    ``best`` (lowest of its task and split), ``worse`` (above the paper's), ``status``. Per task
+    and family the group at the paper's settings (64, tau 3) if there is one, else the one with
+    the largest budget; a task and family whose runs have not finished (in ``records``) gets
+    rows with its ``status`` and no numbers."""
     chosen = {}
     for g in groups:
         if g["task"] not in tasks.names():          # the ablations have tables of their own
@@ -132,23 +210,37 @@ def headline(groups: list[dict]) -> list[dict]:
         score = ((g["n_train"], g["tau"]) == (64, 3), g["updates"] or 0, len(g["seeds"]))
         if best is None or score > best[0]:
             chosen[key] = (score, g)
+    cells = [(g, "finished") for _, g in chosen.values()]
+    for (task, family), status in _unscored(
+            records, lambda r: r["task"] in tasks.names() and
+            (r["task"], r["family"]) not in chosen).items():
+        cells.append(({"task": task, "family": family, "n_train": None, "tau": None,
+                       "epochs": None, "updates": None, "seeds": [], "n_params": None}, status))
     rows = []
-    for (task, family), (_, g) in sorted(chosen.items(), key=lambda kv: _group_order(kv[1][1])):
-        pt = tasks.get(task).paper_task if task in tasks.names() else None   # not ablations
+    for g, status in sorted(cells, key=lambda c: _group_order(c[0])):
+        pt = tasks.get(g["task"]).paper_task
         for s in SPLITS:
-            ref = paper.table_entry(pt, family, s) if pt else None
-            rows.append({"task": task, "paper_task": pt, "family": family, "split": s,
+            ref = paper.table_entry(pt, g["family"], s)
+            mean = g.get(f"{s}_mean")
+            rows.append({"task": g["task"], "paper_task": pt, "family": g["family"], "split": s,
                          "n_train": g["n_train"], "tau": g["tau"], "updates": g["updates"],
-                         "seeds": len(g["seeds"]), "n_params": g["n_params"],
-                         "mean": g[f"{s}_mean"], "seed_std": g[f"{s}_seed_std"],
-                         "traj_std": g[f"{s}_traj_std"], "cell": _cell(g, s),
+                         "seeds": len(g["seeds"]), "n_params": g["n_params"], "status": status,
+                         "mean": mean, "seed_std": g.get(f"{s}_seed_std"),
+                         "traj_std": g.get(f"{s}_traj_std"),
+                         "cell": _ours(g, s) if status == "finished" else status,
+                         "paper_mean": ref[0] if ref else None,
+                         "paper_std": ref[1] if ref else None,
                          "paper": f"{ref[0]:g} +- {ref[1]:g}" if ref else "-",
-                         "worse": bool(ref and g[f"{s}_mean"] > ref[0])})
+                         "ratio": _ratio(mean, ref[0] if ref else None),
+                         "worse": bool(ref and mean is not None and mean > ref[0])})
+    _mark_best(rows, ("task", "split"))
     return rows
 
 
 def tau_table(groups: list[dict]) -> list[dict]:
-    """Task 2 SymODEN against tau, beside the paper's (only with more than one tau)."""
+    """Task 2 SymODEN against tau, beside the paper's (only with more than one tau): per tau and
+    split ``{split}`` (ours), ``{split}_mean``, ``paper_{split}``, ``{split}_ratio``,
+    ``{split}_worse``."""
     gs = [g for g in groups if g["task"] == "pendulum-embed" and g["family"] == "symoden"]
     if len({g["tau"] for g in gs}) < 2:
         return []
@@ -156,20 +248,24 @@ def tau_table(groups: list[dict]) -> list[dict]:
     for g in sorted(gs, key=lambda g: g["tau"]):
         row = {"tau": g["tau"], "n_train": g["n_train"], "updates": g["updates"]}
         for s in SPLITS:
-            row[s] = _cell(g, s)
-            if g["tau"] in paper.TAU["tau"]:
-                row[f"paper_{s}"] = paper.TAU[s][paper.TAU["tau"].index(g["tau"])]
-                row[f"{s}_worse"] = g[f"{s}_mean"] > row[f"paper_{s}"]
+            row[s], row[f"{s}_mean"] = _ours(g, s), g[f"{s}_mean"]
+            ref = paper.TAU[s][paper.TAU["tau"].index(g["tau"])] \
+                if g["tau"] in paper.TAU["tau"] else None
+            row[f"paper_{s}"], row[f"{s}_ratio"] = ref, _ratio(g[f"{s}_mean"], ref)
+            row[f"{s}_worse"] = ref is not None and g[f"{s}_mean"] > ref
         rows.append(row)
     return rows
 
 
-def hnn_table(groups: list[dict]) -> list[dict]:
+def hnn_table(groups: list[dict], records: list[dict] = ()) -> list[dict]:
     """Appendix D: train and prediction error per family on annulus and rectangle data, beside
-    the paper's (only where the store has runs of those tasks)."""
+    the paper's (only where the store has runs of those tasks): per data set and split
+    ``{data}_{split}`` (ours, or the runs' status), ``..._mean``, ``..._paper``, ``..._ratio``."""
     rows = []
-    families = sorted({g["family"] for g in groups if g["task"] in paper.HNN_TASKS.values()},
+    ablation = set(paper.HNN_TASKS.values())
+    families = sorted({r["family"] for r in [*groups, *records] if r["task"] in ablation},
                       key=lambda f: _FAMILY_ORDER.index(f) if f in _FAMILY_ORDER else 99)
+    unscored = _unscored(records, lambda r: r["task"] in ablation)
     for family in families:
         row = {"family": family}
         for kind, task in paper.HNN_TASKS.items():
@@ -177,13 +273,28 @@ def hnn_table(groups: list[dict]) -> list[dict]:
                     key=lambda g: (g["updates"] or 0), default=None)
             ref = paper.HNN_ABLATION[kind].get(family)
             for k, s in enumerate(("train", "prediction")):
-                cell = _cell(g, s) if g else "-"
-                if ref:
-                    cell += f" / paper {ref[k]:g}" + (" (worse)" if g and g[f"{s}_mean"] > ref[k]
-                                                      else "")
-                row[f"{kind}_{s}"] = cell
+                mean = g[f"{s}_mean"] if g else None
+                key = f"{kind}_{s}"
+                row[key] = _ours(g, s) if g else unscored.get((task, family), "-")
+                row[f"{key}_mean"], row[f"{key}_paper"] = mean, ref[k] if ref else None
+                row[f"{key}_ratio"] = _ratio(mean, ref[k] if ref else None)
         rows.append(row)
     return rows
+
+
+def compact_table(head: list[dict]) -> str:
+    """The README's table (Markdown): per task and family, test and prediction error, ours
+    beside the paper's; the lowest of each task and split in bold."""
+    lines = ["| task | family | test | paper | prediction | paper |", "|---|---|---|---|---|---|"]
+    cell = {(r["task"], r["family"], r["split"]): r for r in head}
+    for task, family in dict.fromkeys((r["task"], r["family"]) for r in head):
+        out = [f"{tasks.get(task).paper_task} `{task}`", family]
+        for s in ("test", "prediction"):
+            r = cell[(task, family, s)]
+            ours = r["cell"] if r["status"] == "finished" else f"*{r['status']}*"
+            out += [f"**{ours}**" if r["best"] else ours, _fmt(r["paper_mean"])]
+        lines.append("| " + " | ".join(out) + " |")
+    return "\n".join(lines)
 
 
 def control_results(store: Path, records: list[dict]) -> list[dict]:
@@ -205,21 +316,97 @@ def control_results(store: Path, records: list[dict]) -> list[dict]:
     return out
 
 
-def _table_md(headers, rows) -> str:
+def _table_md(headers, rows, marks=None) -> str:
+    """A Markdown table; a cell marked ``best`` is bold."""
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    for i, r in enumerate(rows):
+        m = marks[i] if marks else [None] * len(r)
+        lines.append("| " + " | ".join(f"**{c}**" if k == "best" else str(c)
+                                       for c, k in zip(r, m)) + " |")
     return "\n".join(lines)
 
 
-def _table_html(headers, rows, worse=None) -> str:
+def _table_html(headers, rows, marks=None) -> str:
+    """An HTML table; ``marks`` (per cell: None, "best", "worse" or "bad") set each cell's class."""
     head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
     body = []
     for i, r in enumerate(rows):
-        cls = [c for c in (worse[i] if worse else [False] * len(r))]
-        tds = "".join(f"<td{' class=worse' if w else ''}>{html.escape(str(c))}</td>"
-                      for c, w in zip(r, cls))
+        m = marks[i] if marks else [None] * len(r)
+        tds = "".join(f"<td{f' class={k}' if k else ''}>{html.escape(str(c))}</td>"
+                      for c, k in zip(r, m))
         body.append(f"<tr>{tds}</tr>")
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+
+
+def _triple(ours: str, mean, ref, ratio, best: bool, finished: bool = True):
+    """The three cells (ours, paper, ratio) of one result and their marks."""
+    mark = "best" if best else ("bad" if not finished else None)
+    return ([ours, _fmt(ref), _fmt_ratio(ratio)],
+            [mark, None, "worse" if ratio is not None and ratio > 1 else None])
+
+
+def appendix_table(head: list[dict]):
+    """(headers, rows, marks) of the appendix table: a row per task and split, per family our
+    error, the paper's and their ratio."""
+    families = [f for f in _FAMILY_ORDER if any(r["family"] == f for r in head)]
+    families += sorted({r["family"] for r in head} - set(families))
+    headers = ["task", "split"] + [f"{f} {c}" for f in families for c in ("ours", "paper", "ratio")]
+    rows, marks = [], []
+    for task in dict.fromkeys(r["task"] for r in head):
+        for s in SPLITS:
+            cells = {r["family"]: r for r in head if r["task"] == task and r["split"] == s}
+            row, mark = [task, s], [None, None]
+            for f in families:
+                r = cells.get(f)
+                if r is None:
+                    c, m = ["-", "-", "-"], [None] * 3
+                else:
+                    c, m = _triple(r["cell"], r["mean"], r["paper_mean"], r["ratio"], r["best"],
+                                   r["status"] == "finished")
+                row += c
+                mark += m
+            rows.append(row)
+            marks.append(mark)
+    return headers, rows, marks
+
+
+def tau_table_cells(taus: list[dict]):
+    """(headers, rows, marks) of the time-horizon table."""
+    headers = ["tau", "n_train", "updates"] + [f"{s} {c}" for s in SPLITS
+                                               for c in ("ours", "paper", "ratio")]
+    rows, marks = [], []
+    for r in taus:
+        row, mark = [r["tau"], r["n_train"], r["updates"]], [None] * 3
+        for s in SPLITS:
+            c, m = _triple(r[s], r[f"{s}_mean"], r[f"paper_{s}"], r[f"{s}_ratio"], False)
+            row += c
+            mark += m
+        rows.append(row)
+        marks.append(mark)
+    return headers, rows, marks
+
+
+def hnn_table_cells(hnns: list[dict]):
+    """(headers, rows, marks) of the HNN ablation's table: a row per data set and split, per
+    family our error, the paper's and their ratio; the lower family of each row marked."""
+    headers = ["data", "split"] + [f"{r['family']} {c}" for r in hnns
+                                   for c in ("ours", "paper", "ratio")]
+    rows, marks = [], []
+    for kind in paper.HNN_TASKS:
+        for s in ("train", "prediction"):
+            k = f"{kind}_{s}"
+            means = [r[f"{k}_mean"] for r in hnns if r[f"{k}_mean"] is not None]
+            row, mark = [kind, s], [None, None]
+            for r in hnns:
+                mean = r[f"{k}_mean"]
+                c, m = _triple(r[k], mean, r[f"{k}_paper"], r[f"{k}_ratio"],
+                               mean is not None and len(hnns) > 1 and mean == min(means),
+                               mean is not None)
+                row += c
+                mark += m
+            rows.append(row)
+            marks.append(mark)
+    return headers, rows, marks
 
 
 def _figures(records, groups, fig_dir: Path) -> list[tuple[str, Path]]:
@@ -262,6 +449,17 @@ def _figures(records, groups, fig_dir: Path) -> list[tuple[str, Path]]:
     return out
 
 
+def _strict(obj):
+    """``obj`` with every non-finite float as None: strict JSON (no NaN, no Infinity)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    return obj
+
+
 def write(store, out_dir=None) -> Path:
     """Write the report of ``store`` into ``out_dir`` (default ``store/report``); returns it."""
     store = runner.open_store(store, create=False)
@@ -269,11 +467,16 @@ def write(store, out_dir=None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     records = collect(store)
     groups = aggregate(records)
-    head = headline(groups)
+    head = headline(groups, records)
     taus = tau_table(groups)
-    hnns = hnn_table(groups)
+    hnns = hnn_table(groups, records)
     controls = control_results(store, records)
     figures = _figures(records, groups, out / "figures")
+    scored = [r for r in head if r["mean"] is not None and r["paper_mean"] is not None]
+    if scored:
+        figures.insert(0, ("Ours against the paper's, every cell of the appendix table (log-log; "
+                           "below the diagonal ours is lower)",
+                           plots.paper_figure(scored, out / "figures" / "vs-paper.png")))
     prov = next((_read(store / "runs" / r["id"] / "provenance.json") for r in records
                  if (store / "runs" / r["id"] / "provenance.json").exists()), None) or {}
     info = _read(store / "store.json") or {}
@@ -282,11 +485,11 @@ def write(store, out_dir=None) -> Path:
     public = [{k: (str(v) if isinstance(v, Path) else v) for k, v in r.items()
                if not k.startswith("_")} for r in records]
     from symoden_bench.train import write_json
-    write_json(out / "results.json", {"store": str(store), "sweeps": [
+    write_json(out / "results.json", _strict({"store": str(store), "sweeps": [
         {k: s[k] for k in ("preset", "source", "backend", "started")} for s in info.get("sweeps", [])],
         "runs": public, "groups": groups, "table": head, "tau": taus, "hnn": hnns,
         "control": controls,
-        "provenance": prov})
+        "provenance": prov}))
     keys = sorted({k for r in public for k in r}, key=lambda k: (k not in ("id", "task", "family"), k))
     with open(out / "results.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
@@ -299,47 +502,29 @@ def write(store, out_dir=None) -> Path:
     status_line = ", ".join(f"{n} {s}" for s, n in sorted(n_by.items()))
     sweeps = ", ".join(sorted({s["preset"] for s in info.get("sweeps", [])})) or "-"
     intro = (f"Results store `{store}` (presets: {sweeps}): {len(records)} runs, {status_line}. "
-             f"Errors are per-trajectory squared errors; a cell is the mean over seeds of each "
-             f"seed's mean, +- the std over seeds where there are several, [the mean "
-             f"per-trajectory std]. **worse**: our mean exceeds the paper's.")
+             f"Errors are per-trajectory squared errors (summed over the trajectory's points and "
+             f"the observation's dimensions). *ours* is the mean over seeds of each seed's mean, "
+             f"+- the std over seeds where there are several (the per-trajectory stds are in "
+             f"results.json); *paper* the paper's mean; *ratio* ours / paper. The lowest error of "
+             f"each row is in bold.")
 
-    families = [f for f in _FAMILY_ORDER if any(r["family"] == f for r in head)]
-    families += sorted({r["family"] for r in head} - set(families))
-    t_headers = ["task", "split", *families]
-    t_rows, t_worse, settings = [], [], []
+    settings = []
     for task in dict.fromkeys(r["task"] for r in head):
-        for s_ in SPLITS:
-            cells = {r["family"]: r for r in head if r["task"] == task and r["split"] == s_}
-            t_rows.append([task, s_, *[
-                (cells[f]["cell"] + ("" if cells[f]["paper"] == "-" else
-                                     f" / paper {cells[f]['paper']}")
-                 + (" (worse)" if cells[f]["worse"] else "")) if f in cells else "-"
-                for f in families]])
-            t_worse.append([False, False, *[f in cells and cells[f]["worse"] for f in families]])
         rs = [r for r in head if r["task"] == task and r["split"] == "train"]
         settings.append(f"{task}: " + "; ".join(
             f"{r['family']} n_train {r['n_train']}, tau {r['tau']}, {r['updates']} updates, "
-            f"{r['seeds']} seed(s), {r['n_params']} parameters" for r in rs))
+            f"{r['seeds']} seed(s), {r['n_params']} parameters" if r["status"] == "finished"
+            else f"{r['family']} {r['status']}" for r in rs))
     run_headers = ["run", "status", "wall time (s)", "device", "threads", "updates",
                    "peak memory (MiB)", "reason"]
     run_rows = [[r["id"], r["status"], _fmt(r["wall_s"]), r["device"] or "-", r["threads"] or "-",
                  r["updates"] or "-", _fmt(r["peak_rss_MiB"]), r["reason"][:160]]
                 for r in records]
-    run_bad = [[False, r["status"] != "finished"] + [False] * 6 for r in records]
+    run_marks = [[None, None if r["status"] == "finished" else "bad"] + [None] * 6
+                 for r in records]
     dep = prov.get("dependencies", {})
-    dep_rows = [[k, v] for k, v in dep.items()]
     mach = prov.get("machine", {})
     code = prov.get("code", {})
-    tau_headers = ["tau", "n_train", "updates", *[f"{s} (ours)" for s in SPLITS],
-                   *[f"{s} (paper)" for s in SPLITS]]
-    tau_rows = [[r["tau"], r["n_train"], r["updates"], *[r[s] for s in SPLITS],
-                 *[r.get(f"paper_{s}", "-") for s in SPLITS]] for r in taus]
-
-    hnn_headers = ["family", "annulus: train", "annulus: prediction", "rectangle: train",
-                   "rectangle: prediction"]
-    hnn_rows = [[r["family"], r["annulus_train"], r["annulus_prediction"], r["rectangle_train"],
-                 r["rectangle_prediction"]] for r in hnns]
-    hnn_worse = [[False] + ["(worse)" in c for c in r[1:]] for r in hnn_rows]
     from symoden_bench import control    # here, not at the top: it imports torch
     c_headers = ["scenario", "controller from", "damping", "success", "time to target (s)",
                  "peak |u|", "effort", "video", "note"]
@@ -347,77 +532,95 @@ def write(store, out_dir=None) -> Path:
                _fmt(c.get("time_to_target_s")),
                _fmt(c.get("peak_abs_u")), _fmt(c.get("effort")), ", ".join(c["videos"]) or "-",
                c.get("error") or c.get("video_error") or ""] for c in controls]
-    md = ["# symoden-bench report", "", intro, "",
-          "## The appendix table, beside the paper's", "", _table_md(t_headers, t_rows), "",
-          "Settings behind each cell:", "", *[f"- {x}" for x in settings], ""]
-    if taus:
-        md += ["## Time horizon (task 2, SymODEN)", "", _table_md(tau_headers, tau_rows), ""]
-    if hnns:
-        md += ["## HNN ablation (appendix D: unforced pendulum, 45 points, prediction over 90)",
-               "", _table_md(hnn_headers, hnn_rows), ""]
-    if controls:
-        md += ["## Control from learned models (in the MuJoCo loop)", "",
-               _table_md(c_headers, c_rows), ""]
-        md += [f"![{c['scenario']}]({os.path.relpath(store / c['plot'], out)})\n\n"
-               f"*{c['scenario']}: {c['run']}*\n" for c in controls if c.get("plot")]
-    md += ["## Figures", ""]
-    md += [f"![{c}](figures/{p.name})\n\n*{c}*\n" for c, p in figures]
-    md += ["## Runs", "", _table_md(run_headers, run_rows), "",
-           "## Provenance", "",
-           f"Code: symoden-bench {code.get('symoden_bench')}, commit {code.get('git_commit')}"
-           f"{' (dirty tree)' if code.get('git_dirty') else ''}. Machine: {mach.get('cpu')}, "
-           f"{mach.get('cores')} cores, {mach.get('platform')}.", "",
-           _table_md(["package", "version"], dep_rows), ""]
-    (out / "report.md").write_text("\n".join(md))
 
+    # the report as a list of sections, each rendered to Markdown and to HTML
+    sections = [("h1", "symoden-bench report"), ("p", intro)]
+    if head:
+        sections += [("h2", "The appendix table, beside the paper's"),
+                     ("table", appendix_table(head)),
+                     ("p", "Settings behind each cell:"), ("ul", settings)]
+    if taus:
+        sections += [("h2", "Time horizon (task 2, SymODEN)"), ("table", tau_table_cells(taus))]
+    if hnns:
+        sections += [("h2", "HNN ablation (appendix D: unforced pendulum, 45 points, prediction "
+                            "over 90)"), ("table", hnn_table_cells(hnns))]
+    if controls:
+        sections += [("h2", "Control from learned models (in the MuJoCo loop)"),
+                     ("table", (c_headers, c_rows, None)),
+                     *[("video", (c, v)) for c in controls for v in c["videos"]],
+                     *[("figure", (f"{c['scenario']}: {c['run']}", store / c["plot"]))
+                       for c in controls if c.get("plot")]]
+    sections += [("h2", "Figures"), *[("figure", (c, p)) for c, p in figures]]
+    if not figures:
+        sections.append(("p", "No finished runs to plot."))
+    sections += [("h2", "Runs"), ("table", (run_headers, run_rows, run_marks)),
+                 ("h2", "Provenance"),
+                 ("p", f"Code: symoden-bench {code.get('symoden_bench')}, commit "
+                       f"{code.get('git_commit')}{' (dirty tree)' if code.get('git_dirty') else ''}."
+                       f" Machine: {mach.get('cpu')}, {mach.get('cores')} cores, "
+                       f"{mach.get('platform')}."),
+                 ("table", (["package", "version"], [[k, v] for k, v in dep.items()], None))]
+    (out / "report.md").write_text(_markdown(sections, store, out))
+    (out / "report.html").write_text(_html(sections, store))
+    return out
+
+
+def _markdown(sections, store: Path, out: Path) -> str:
+    md = []
+    for kind, body in sections:
+        if kind == "h1":
+            md += [f"# {body}", ""]
+        elif kind == "h2":
+            md += [f"## {body}", ""]
+        elif kind == "p":
+            md += [body, ""]
+        elif kind == "ul":
+            md += [*[f"- {x}" for x in body], ""]
+        elif kind == "table":
+            md += [_table_md(*body), ""]
+        elif kind == "figure":
+            caption, path = body
+            md += [f"![{caption}]({os.path.relpath(path, out)})", "", f"*{caption}*", ""]
+    return "\n".join(md)
+
+
+def _html(sections, store: Path) -> str:
     def img(p: Path) -> str:
         return "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode()
-    figs_html = "".join(f'<figure><img src="{img(p)}" alt="{html.escape(c)}">'
-                        f"<figcaption>{html.escape(c)}</figcaption></figure>" for c, p in figures)
-    intro_html = re.sub(r"`([^`]*)`", r"<code>\1</code>",
-                        html.escape(intro).replace("**worse**", "<b>worse</b>"))
-    body = [f"<h1>symoden-bench report</h1><p>{intro_html}</p>",
-            "<h2>The appendix table, beside the paper's</h2>",
-            _table_html(t_headers, t_rows, t_worse),
-            "<p>Settings behind each cell:</p><ul>"
-            + "".join(f"<li>{html.escape(x)}</li>" for x in settings) + "</ul>"]
-    if taus:
-        body += ["<h2>Time horizon (task 2, SymODEN)</h2>", _table_html(tau_headers, tau_rows)]
-    if hnns:
-        body += ["<h2>HNN ablation (appendix D)</h2>",
-                 _table_html(hnn_headers, hnn_rows, hnn_worse)]
-    if controls:
-        def video(rel: str) -> str:
-            p = store / rel
-            kind = "video/mp4" if p.suffix == ".mp4" else "image/gif"
-            data = "data:" + kind + ";base64," + base64.b64encode(p.read_bytes()).decode()
-            if p.suffix == ".gif":
-                return f'<img src="{data}" alt="{html.escape(rel)}">'
-            return (f'<video controls muted loop src="{data}" title="{html.escape(rel)}">'
-                    "</video>")
-        body += ["<h2>Control from learned models (in the MuJoCo loop)</h2>",
-                 _table_html(c_headers, c_rows),
-                 "".join(f"<figure>{video(v)}<figcaption>{html.escape(c['scenario'])}: "
-                         f"{html.escape(c['run'])}</figcaption></figure>"
-                         for c in controls for v in c["videos"]),
-                 "".join(f'<figure><img src="{img(store / c["plot"])}" '
-                         f'alt="{html.escape(c["scenario"])}"><figcaption>'
-                         f'{html.escape(c["scenario"])}: {html.escape(c["run"])}</figcaption>'
-                         "</figure>" for c in controls if c.get("plot"))]
-    body += ["<h2>Figures</h2>", figs_html or "<p>No finished runs to plot.</p>",
-             "<h2>Runs</h2>", _table_html(run_headers, run_rows, run_bad),
-             "<h2>Provenance</h2>",
-             f"<p>Code: symoden-bench {html.escape(str(code.get('symoden_bench')))}, commit "
-             f"{html.escape(str(code.get('git_commit')))}. Machine: "
-             f"{html.escape(str(mach.get('cpu')))}, {mach.get('cores')} cores.</p>",
-             _table_html(["package", "version"], dep_rows)]
-    page = ("<!doctype html><html lang=en><head><meta charset=utf-8>"
+
+    def video(rel: str) -> str:
+        p = store / rel
+        kind = "video/mp4" if p.suffix == ".mp4" else "image/gif"
+        data = "data:" + kind + ";base64," + base64.b64encode(p.read_bytes()).decode()
+        if p.suffix == ".gif":
+            return f'<img src="{data}" alt="{html.escape(rel)}">'
+        return f'<video controls muted loop src="{data}" title="{html.escape(rel)}"></video>'
+
+    body = []
+    for kind, b in sections:
+        if kind in ("h1", "h2"):
+            body.append(f"<{kind}>{html.escape(b)}</{kind}>")
+        elif kind == "p":
+            text = re.sub(r"`([^`]*)`", r"<code>\1</code>", html.escape(b))
+            body.append("<p>" + re.sub(r"\*([^*]+)\*", r"<i>\1</i>", text) + "</p>")
+        elif kind == "ul":
+            body.append("<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in b) + "</ul>")
+        elif kind == "table":
+            body.append(_table_html(*b))
+        elif kind == "figure":
+            caption, path = b
+            body.append(f'<figure><img src="{img(path)}" alt="{html.escape(caption)}">'
+                        f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+        elif kind == "video":
+            c, v = b
+            body.append(f"<figure>{video(v)}<figcaption>{html.escape(c['scenario'])}: "
+                        f"{html.escape(c['run'])}</figcaption></figure>")
+    return ("<!doctype html><html lang=en><head><meta charset=utf-8>"
             "<title>symoden-bench report</title><style>"
-            "body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
+            "body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em}"
             "table{border-collapse:collapse;font-size:13px;margin:1em 0}"
             "td,th{border:1px solid #ccc;padding:3px 6px;text-align:left}"
-            "td.worse{background:#fde2e1}figure{margin:1em 0}img,video{max-width:100%}"
+            "td.worse{background:#fde2e1}td.best{font-weight:bold;background:#e2f5e1}"
+            "td.bad{background:#fff2cc}figure{margin:1em 0}img,video{max-width:100%}"
             "figcaption{font-size:13px;color:#444}</style></head><body>"
             + "".join(body) + "</body></html>")
-    (out / "report.html").write_text(page)
-    return out

@@ -35,12 +35,31 @@ def store(tmp_path_factory):
 def test_report_tables_and_files(store):
     out = report.write(store)
     md = (out / "report.md").read_text()
-    assert "paper 0.052 +- 0.241" in md            # task 2 SymODEN test, the paper's cell
-    assert "(worse)" in md                          # 2 epochs of tiny nets: worse than the paper
-    assert "## Time horizon" in md and "0.579" in md and "0.098" in md
-    assert "## HNN ablation" in md and "paper 440.78" in md and "paper 26209.2" in md
     table = md.split("## The appendix table")[1].split("## ")[0]
     assert "annulus" not in table and "rectangle" not in table     # ablations: their own table
+    lines = [ln.strip("|").split(" | ") for ln in table.splitlines() if ln.startswith("|")]
+    header, rows = [c.strip() for c in lines[0]], {(r[0].strip(), r[1].strip()): r
+                                                   for r in lines[2:]}
+    assert header[:5] == ["task", "split", "naive ours", "naive paper", "naive ratio"]
+    data = json.loads((out / "results.json").read_text())
+    for cell in data["table"]:          # every cell: ours, the paper's and their ratio, apart
+        row = rows[(cell["task"], cell["split"])]
+        k = header.index(f"{cell['family']} ours")
+        assert row[k].strip("* ") == report._fmt(cell["mean"])
+        assert row[k + 1] == report._fmt(cell["paper_mean"])
+        if cell["paper_mean"]:
+            ratio = cell["mean"] / cell["paper_mean"]
+            assert row[k + 2].strip() == report._fmt_ratio(ratio) and ratio == cell["ratio"]
+    sym = rows[("pendulum-embed", "test")][header.index("symoden paper")]
+    assert sym == "0.052"                           # task 2 SymODEN test, the paper's mean
+    for (task, split), row in rows.items():         # one best per row, the lowest of its row
+        ours = {h: float(row[i].strip("* ")) for i, h in enumerate(header) if h.endswith("ours")
+                and row[i].strip("* ") != "-"}
+        best = [h for i, h in enumerate(header) if h.endswith("ours") and row[i].startswith("**")]
+        assert best == [min(ours, key=ours.get)], (task, split, row)
+    assert "## Time horizon" in md and "0.579" in md and "0.098" in md
+    assert "## HNN ablation" in md and "441" in md and "2.621e+04" in md
+    assert (out / "figures" / "vs-paper.png").stat().st_size > 5000
     for name in re.findall(r"\(figures/([^)]+\.png)\)", md):
         assert (out / "figures" / name).stat().st_size > 5000
     assert (out / "figures" / "pendulum-embed-learned.png").exists()
@@ -49,7 +68,6 @@ def test_report_tables_and_files(store):
     assert len(rows) == len(list((store / "runs").iterdir()))
     half = [r for r in rows if r["id"] == "pendulum-embed.naive.half-written"]
     assert half[0]["status"] == "unfinished" and half[0]["test_mean"] == ""
-    data = json.loads((out / "results.json").read_text())
     finished = [r for r in data["runs"] if r["status"] == "finished"]
     assert all(r["test_mean"] > 0 for r in finished)
     assert data["provenance"]["dependencies"]["mujoco"]
@@ -60,7 +78,44 @@ def test_html_is_self_contained(store):
     srcs = [s for s in re.findall(r'src="([^"]*)"', page) if not s.startswith("data:image/gif")]
     assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)
     assert len(srcs) == len(list((store / "report" / "figures").glob("*.png")))
-    assert "class=worse" in page
+    assert "class=worse" in page and "class=best" in page
+
+
+def test_cells_without_a_finished_run_say_why_and_the_rest_is_written(store, tmp_path, capsys):
+    """A failed run, a run whose folder is gone and a finished run whose metrics.json was cut
+    short each mark their cell; the other cells keep their numbers; results.json stays strict
+    JSON with a non-finite number in a run's metrics."""
+    s = tmp_path / "s"
+    shutil.copytree(store, s)
+    runs = {d.name.split(".")[:2][1] + "@" + d.name.split(".")[0]: d
+            for d in (s / "runs").iterdir() if d.name.count(".") == 5 and ".n4.tau2." in d.name}
+    failed, gone, cut = (runs[k] for k in ("naive@pendulum-qp", "symoden@pendulum-qp",
+                                          "naive@pendulum-embed"))
+    (failed / "result.json").write_text(json.dumps({"status": "failed", "reason": "boom"}))
+    shutil.rmtree(gone)
+    text = (cut / "metrics.json").read_text()
+    (cut / "metrics.json").write_text(text[: len(text) // 2])
+    m = runs["symoden@pendulum-embed"] / "metrics.json"
+    before = m.read_text()
+    after = before.replace('"energy_drift_unforced": {\n  "mean": ',
+                           '"energy_drift_unforced": {\n  "mean": NaN, "x": ', 1)
+    assert after != before
+    m.write_text(after)
+    out = report.write(s)
+    assert "metrics.json: missing or unreadable" in capsys.readouterr().err
+    table = {(c["task"], c["family"], c["split"]): c for c in
+             json.loads((out / "results.json").read_text(), parse_constant=_no_constants)["table"]}
+    assert table[("pendulum-qp", "naive", "test")]["status"] == "failed"
+    assert table[("pendulum-qp", "symoden", "test")]["status"] == "missing"
+    assert table[("pendulum-embed", "naive", "test")]["status"] == "damaged"
+    assert table[("pendulum-embed", "symoden", "test")]["mean"] > 0       # the rest: scored
+    md = (out / "report.md").read_text()
+    for status in ("failed", "missing", "damaged"):
+        assert f"| {status} |" in md.split("## The appendix table")[1].split("## ")[0]
+
+
+def _no_constants(name):
+    raise ValueError(f"not strict JSON: {name}")
 
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

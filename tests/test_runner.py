@@ -142,7 +142,8 @@ def test_a_failed_run_is_recorded_and_the_sweep_goes_on(tmp_path):
     assert json.loads((run_dir / "result.json").read_text())["status"] == "failed"
     path = report.write(tmp_path / "s")
     text = (path / "report.md").read_text()
-    assert text.count("| failed |") == 2 and "bogus" in text
+    runs_table = text.split("## Runs")[1]
+    assert runs_table.count("| failed |") == 2 and "bogus" in runs_table
 
 
 def test_a_store_of_another_format_is_refused(tmp_path):
