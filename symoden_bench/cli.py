@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import shlex
+import signal
 import sys
 import time
 
@@ -174,6 +176,10 @@ def _render(args) -> int:
     return 0
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def _run(args) -> int:
     from symoden_bench import report, runner, sweep
 
@@ -191,14 +197,18 @@ def _run(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = args.out or f"results/{preset.name}"
+    previous = signal.signal(signal.SIGTERM, _interrupt)      # `kill` stops a sweep as Ctrl-C
     try:
         summary = runner.run_sweep(preset, out, backend=args.backend, workers=args.workers,
                                    threads=args.threads, address=args.address,
                                    progress=not args.quiet)
     except KeyboardInterrupt:
-        print(f"\ninterrupted: finished runs are kept in {out}; run the same command to resume",
-              file=sys.stderr)
+        again = " ".join(shlex.quote(a) for a in ["symoden-bench", *sys.argv[1:]])
+        print(f"\ninterrupted: finished runs and checkpoints are kept in {out}; resume with: "
+              f"{again}", file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     print(f"{preset.name}: {len(summary.finished)} finished, {len(summary.skipped)} already done, "
           f"{len(summary.diverged)} diverged, {len(summary.failed)} failed, "
           f"{len(summary.unfinished)} unfinished, in {summary.wall_s:.0f} s")

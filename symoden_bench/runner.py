@@ -193,7 +193,10 @@ def run_sweep(preset: Preset, out, *, backend: str = "local", workers: int | Non
 
 @contextlib.contextmanager
 def _lock(out: Path):
-    """One sweep at a time per store: a second one would redo the first's unfinished runs."""
+    """One sweep at a time per store: a second one would redo the first's unfinished runs. The
+    sweep holds ``.lock``; each of its pool workers holds ``.workers.lock`` (shared) for its whole
+    life, so the store stays locked until the last worker is gone, even where the sweep's own
+    process was killed first."""
     import fcntl
     f = open(out / ".lock", "a+")
     try:
@@ -204,6 +207,7 @@ def _lock(out: Path):
             raise StoreError(f"{out}: another sweep is running on this store (pid "
                              f"{f.read().strip() or '?'}); wait for it, or stop it and resume "
                              f"with the same command") from None
+        _wait_for_workers(out)
         f.seek(0)
         f.truncate()
         f.write(str(os.getpid()))
@@ -211,6 +215,26 @@ def _lock(out: Path):
         yield
     finally:
         f.close()
+
+
+def _wait_for_workers(out: Path, timeout: float = 10.0) -> None:
+    """Wait (up to ``timeout`` s) until no worker of an earlier sweep holds ``.workers.lock``:
+    workers die with their sweep, within moments; one that does not is refused by name."""
+    import fcntl
+    with open(out / ".workers.lock", "a+") as w:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                fcntl.flock(w, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise StoreError(f"{out}: workers of an earlier sweep are still running on "
+                                     f"this store (holding {out / '.workers.lock'}); stop them "
+                                     f"and resume with the same command") from None
+                time.sleep(0.1)
+            else:
+                fcntl.flock(w, fcntl.LOCK_UN)
+                return
 
 
 def _run_sweep(preset, out, backend, workers, threads, address, progress, t_start) -> Summary:
@@ -325,7 +349,7 @@ def _run_local(todo, out, workers, threads, address, summary, progress, cuda) ->
     for k in range(workers):
         slots.put(k)
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                               initargs=(slots, cuda))
+                               initargs=(slots, cuda, os.getpid(), str(out / ".workers.lock")))
     pending = {pool.submit(execute, s.to_dict(), str(out / "runs" / s.id), threads): s.id
                for s in todo}
     try:
@@ -339,9 +363,7 @@ def _run_local(todo, out, workers, threads, address, summary, progress, cuda) ->
                     summary.unfinished.append(spec_id)
     except KeyboardInterrupt:
         summary.unfinished.extend(pending.values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for p in list(getattr(pool, "_processes", {}).values()):
-            p.terminate()
+        _stop(pool)
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
@@ -349,10 +371,55 @@ def _run_local(todo, out, workers, threads, address, summary, progress, cuda) ->
             bar.close()
 
 
-def _worker_init(slots, cuda: bool) -> None:
+def _stop(pool: ProcessPoolExecutor, grace: float = 5.0) -> None:
+    """Stop the pool's workers now (SIGTERM, then SIGKILL after ``grace`` s) and wait until each
+    is gone; a run stopped this way keeps its last checkpoint. A second Ctrl-C meanwhile is
+    ignored: returning before the workers are gone would release the store's lock under them."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        for p in procs:
+            p.terminate()
+        deadline = time.monotonic() + grace
+        for p in procs:
+            p.join(max(0.0, deadline - time.monotonic()))
+            if p.is_alive():
+                p.kill()
+                p.join()
+        pool.shutdown(wait=True, cancel_futures=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+_worker_lock = None     # a pool worker's shared hold on the store's .workers.lock, for its life
+
+
+def _die_with_parent(parent: int) -> None:
+    """Ask Linux to SIGTERM this process when its parent dies (``prctl(PR_SET_PDEATHSIG)``), so
+    that no worker outlives its sweep, even one killed by SIGKILL."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)     # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:        # the parent died before the request took effect
+        os._exit(1)
+
+
+def _worker_init(slots, cuda: bool, parent: int | None = None,
+                 workers_lock: str | None = None) -> None:
+    global _worker_lock
     # Ctrl-C goes to the whole process group: the parent handles it and stops the workers, so
     # they do not each print a traceback
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent is not None:
+        _die_with_parent(parent)
+    if workers_lock is not None:
+        import fcntl
+        _worker_lock = open(workers_lock, "a+")
+        fcntl.flock(_worker_lock, fcntl.LOCK_SH)
     slot = slots.get()
     if cuda:       # one GPU per worker: before torch initialises CUDA in this process
         visible = os.environ.get("CUDA_VISIBLE_DEVICES")
