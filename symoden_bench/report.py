@@ -422,6 +422,10 @@ def _figures(records, groups, fig_dir: Path) -> list[tuple[str, Path]]:
                                                              row["updates"]))
             rec = next(r for r in records if r["id"] == g["runs"][0])
             by_task[row["task"]][row["family"]] = json.loads(rec["_metrics"].read_text())
+    for g in groups:                         # the HNN ablation's tasks, as its figure has them
+        if g["task"] in paper.HNN_TASKS.values() and g["family"] not in by_task[g["task"]]:
+            rec = next(r for r in records if r["id"] == g["runs"][0])
+            by_task[g["task"]][g["family"]] = json.loads(rec["_metrics"].read_text())
     for task, curves in by_task.items():
         p = plots.task_curves_figure(tasks.get(task).id if task in tasks.names(True) else task,
                                      curves, fig_dir / f"{task}-curves.png")

@@ -1,0 +1,42 @@
+"""Copy the finished runs of an in-progress results store into a committed one, without
+checkpoints, and rewrite the committed store's report.
+
+    python docs/results/copy_finished.py /root/campaign/stores/paper docs/results/paper
+
+The campaign trains into a store outside the work tree (its checkpoints resume there); this
+copies store.json and every run whose result.json is finished or diverged, leaving out
+checkpoint.pt and the lock. Runs already in the target are left as they are.
+"""
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from symoden_bench import report, store
+
+SKIP = ("checkpoint.pt",)
+
+
+def copy_finished(src: Path, dst: Path) -> list[str]:
+    copied = []
+    (dst / "runs").mkdir(parents=True, exist_ok=True)
+    for d in sorted((src / "runs").iterdir()):
+        try:
+            status = json.loads((d / "result.json").read_text())["status"]
+        except (OSError, ValueError, KeyError):
+            continue
+        if status in store.TERMINAL and not (dst / "runs" / d.name).exists():
+            tmp = dst / "runs" / f".{d.name}.partial"
+            shutil.copytree(d, tmp, ignore=shutil.ignore_patterns(*SKIP), dirs_exist_ok=True)
+            tmp.rename(dst / "runs" / d.name)
+            copied.append(d.name)
+    shutil.copy2(src / "store.json", dst / "store.json")
+    return copied
+
+
+if __name__ == "__main__":
+    src, dst = Path(sys.argv[1]), Path(sys.argv[2])
+    for name in copy_finished(src, dst):
+        print("copied", name)
+    print("report:", report.write(dst))

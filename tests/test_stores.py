@@ -1,0 +1,65 @@
+"""The committed reference stores (docs/results/paper, tau, hnn): each holds exactly its preset's
+runs, each finished run keeps its model and no checkpoint, and the report rebuilt from the store
+has the committed report's tables (and the README the paper store's headline table)."""
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from symoden_bench import models, report, store, sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results"
+# store -> (preset, overrides); the paper store holds seed 0 of the appendix table
+STORES = {"hnn": ("hnn", [])}
+# while the campaign runs, a store may still lack runs; strict: a store that becomes complete
+# fails here until its entry is removed
+IN_PROGRESS = set()
+
+
+def _preset(name):
+    preset, overrides = STORES[name]
+    return sweep.load(preset, overrides)
+
+
+@pytest.mark.parametrize("name", STORES)
+def test_a_committed_store_holds_only_its_presets_runs_with_their_models(name):
+    out = RESULTS / name
+    c = store.check(out, _preset(name))
+    assert c.consistent, (c.mismatched, c.extra)
+    assert c.done, f"{out}: no finished run"
+    for run_id in c.done:
+        d = out / "runs" / run_id
+        result = json.loads((d / "result.json").read_text())
+        assert result["status"] == "finished", (run_id, result.get("reason"))
+        assert not (d / "checkpoint.pt").exists()
+        assert result["peak_rss_scope"] == "run" and result["peak_rss_MiB"] > 100
+        model = models.load(d / "model.pt")
+        assert all(p.dtype == torch.float32 for p in model.parameters())
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(
+    strict=True, reason="the reference campaign has not finished this store")) if n in
+    IN_PROGRESS else n for n in STORES])
+def test_a_committed_store_is_complete(name):
+    c = store.check(RESULTS / name, _preset(name))
+    assert c.complete, f"missing {c.missing}, unfinished {c.unfinished}"
+
+
+def _tables(md: str) -> list[str]:
+    return [line for line in md.splitlines() if line.startswith("|")]
+
+
+@pytest.mark.parametrize("name", STORES)
+def test_the_report_rebuilds_from_the_store_with_the_same_tables(name, tmp_path):
+    committed = (RESULTS / name / "report" / "report.md").read_text()
+    rebuilt = (report.write(RESULTS / name, tmp_path / "report") / "report.md").read_text()
+    assert _tables(rebuilt) == _tables(committed)
+
+
+def test_the_readme_shows_the_paper_stores_headline_table():
+    records = report.collect(RESULTS / "paper")
+    table = report.compact_table(report.headline(report.aggregate(records), records))
+    assert table in (ROOT / "README.md").read_text()
