@@ -37,3 +37,25 @@ def atomic_path(path):
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+_NAME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_+-")
+
+
+def check_name(name: str, what: str, longest: int = 64) -> str:
+    """``name``, checked to be one plain path component (letters, digits, '_', '+', '-'; at most
+    ``longest`` characters, starting with a letter or digit): raises ValueError naming ``what``
+    otherwise. For user-supplied names that become file or folder names."""
+    if not isinstance(name, str) or not name or len(name) > longest \
+            or not set(name) <= _NAME_CHARS or not name[0].isalnum():
+        raise ValueError(f"{what} {name!r} is not a plain name: use 1 to {longest} letters, digits, "
+                         f"'_', '+' or '-', starting with a letter or digit")
+    return name
+
+
+def inside(folder, path) -> Path:
+    """``path``, checked to lie inside ``folder`` once resolved (no '..' or link leads out)."""
+    folder, resolved = Path(folder).resolve(), Path(path).resolve()
+    if folder != resolved and folder not in resolved.parents:
+        raise ValueError(f"{path} lies outside {folder}")
+    return Path(path)

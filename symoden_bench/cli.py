@@ -228,32 +228,61 @@ def _report(args) -> int:
     return 0
 
 
-def _score(args) -> int:
+def _field(spec: str):
+    """The vector field named by ``--field MODULE:ATTR``: the module is imported from the current
+    folder too (a console script does not put it on sys.path); a class, or a function named
+    ``make``, is called to build it."""
     import importlib
+    import os
+
+    mod, _, attr = spec.partition(":")
+    if not mod or not attr:
+        raise ValueError(f"--field must be MODULE:ATTRIBUTE, got {spec!r}")
+    added = os.getcwd() not in sys.path and "" not in sys.path
+    if added:
+        sys.path.insert(0, os.getcwd())
+    try:
+        module = importlib.import_module(mod)
+    except ImportError as e:
+        raise ValueError(f"--field {spec}: cannot import module {mod!r} ({e})") from None
+    finally:
+        if added:
+            sys.path.remove(os.getcwd())
+    try:
+        f = getattr(module, attr)
+    except AttributeError:
+        raise ValueError(f"--field {spec}: module {mod!r} ({module.__file__}) has no attribute "
+                         f"{attr!r}") from None
+    if isinstance(f, type) or (callable(f) and getattr(f, "__name__", "") == "make"):
+        f = f()
+    if not callable(f):
+        raise ValueError(f"--field {spec}: {attr} is a {type(f).__name__}, not a callable "
+                         f"f(x, u)")
+    return f
+
+
+def _score(args) -> int:
     import json
 
     from symoden_bench import runner, score, tasks
+    from symoden_bench._io import check_name, inside
     from symoden_bench.train import write_json
 
     task = tasks.get(args.task)
+    check_name(args.name, "--name")
+    run_id = f"{task.name}.{args.name}.n{args.n_train}.external"
+    store = runner.open_store(args.results) if args.results else None    # refused before work
     if args.predictions:
         m = score.score_predictions(args.predictions, task, args.n_train, args.data_seed)
         source = str(args.predictions)
     else:
-        mod, _, attr = args.field.partition(":")
-        if not attr:
-            raise ValueError(f"--field must be MODULE:ATTRIBUTE, got {args.field!r}")
-        f = getattr(importlib.import_module(mod), attr)
-        if isinstance(f, type) or (callable(f) and getattr(f, "__name__", "") == "make"):
-            f = f()
-        m = score.score_model(f, task, args.n_train, args.data_seed)
+        m = score.score_model(_field(args.field), task, args.n_train, args.data_seed)
         source = args.field
+    score.check_finite(m, f"{args.name} ({source})")
     print(f"{args.name} on {m['dataset']['dataset']} ({source}):")
     _print_metrics(m)
-    if args.results:
-        store = runner.open_store(args.results)
-        run_id = f"{task.name}.{args.name}.n{args.n_train}.external"
-        d = store / "runs" / run_id
+    if store is not None:
+        d = inside(store / "runs", store / "runs" / run_id)
         d.mkdir(parents=True, exist_ok=True)
         write_json(d / "spec.json", {"external": {"name": args.name, "task": task.name,
                                                    "source": source},

@@ -16,6 +16,11 @@ from symoden_bench.data import Dataset, Split
 from symoden_bench.field import Geometry
 from symoden_bench.solvers import odeint
 
+class NonFinite(ValueError):
+    """A prediction or a score that came out NaN or infinite (a model that blew up, or errors that
+    overflow float64)."""
+
+
 UNSEEN_CONSTANTS = (3.0, 4.0, 5.0)
 """|u| of the constant controls beyond the training range (|u| <= 2) that `evaluate` scores."""
 
@@ -134,8 +139,13 @@ def prediction_scores(ds: Dataset, preds: dict) -> dict:
             raise ValueError(f"predictions of the {name} split must have shape "
                              f"{split.x.shape}, got {pred.shape}")
         if not np.all(np.isfinite(pred)):
-            raise ValueError(f"predictions of the {name} split are not all finite")
-        out[name] = _stats(trajectory_errors(pred, split.x))
+            raise NonFinite(f"predictions of the {name} split are not all finite")
+        with np.errstate(over="ignore", invalid="ignore"):
+            out[name] = _stats(trajectory_errors(pred, split.x))
+        if not (np.isfinite(out[name]["mean"]) and np.isfinite(out[name]["std"])):
+            raise NonFinite(f"the {name} split's error is {out[name]['mean']}: its predictions "
+                            f"reach |x| = {np.abs(pred).max():.3g}, whose squared error "
+                            f"overflows float64")
     test = ds.test
     out["mse_t"] = ((preds["test"] - test.x) ** 2).sum(-1).mean(0).tolist()
     zero = [i for i, u in enumerate(task.controls) if not any(u)][0]

@@ -43,7 +43,38 @@ def score_model(f, task, n_train: int = 64, data_seed: int = 0, solver: str = "r
     task = tasks.get(task) if isinstance(task, str) else task
     model = f if isinstance(f, torch.nn.Module) else _Field(f)
     ds = data.load(task, n_train, data_seed)
-    return metrics.evaluate(model, ds, solver=solver)
+    hook = model.register_forward_hook(_dx_dt_shape)
+    try:
+        return metrics.evaluate(model, ds, solver=solver)
+    finally:
+        hook.remove()
+
+
+def _dx_dt_shape(module, inputs, output) -> None:
+    """A field's output must be dx/dt, shaped as x: (B, 1) where (B, 2) is due would broadcast."""
+    x = inputs[0]
+    shape = tuple(output.shape) if isinstance(output, torch.Tensor) else type(output).__name__
+    if shape != tuple(x.shape):
+        raise ValueError(f"the vector field returned {shape} for x of shape {tuple(x.shape)}: "
+                         f"f(x, u) must return dx/dt, shaped as x")
+
+
+def check_finite(m: dict, what: str) -> dict:
+    """``m`` (scores), checked to hold only finite numbers: raises `metrics.NonFinite` naming
+    the first key that is NaN or infinite (strict JSON has neither, and a mean of inf is no
+    score)."""
+    def walk(node, key):
+        if isinstance(node, dict):
+            for k, v in node.items():
+                walk(v, f"{key}.{k}" if key else str(k))
+        elif isinstance(node, (list, tuple)):
+            for i, v in enumerate(node):
+                walk(v, f"{key}[{i}]")
+        elif isinstance(node, float) and not np.isfinite(node):
+            raise metrics.NonFinite(f"{what}: score {key} is {node}; scores must be finite "
+                                    f"(the predictions blow up or overflow)")
+    walk(m, "")
+    return m
 
 
 def template(task, n_train: int = 64, data_seed: int = 0) -> dict:

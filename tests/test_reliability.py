@@ -93,3 +93,67 @@ def test_workers_die_with_their_sweep_and_hold_the_store_until_then(tmp_path):
         with pytest.raises(runner.StoreError, match="workers of an earlier sweep"):
             runner._wait_for_workers(out, timeout=0.3)
     runner._wait_for_workers(out, timeout=0.3)
+
+
+# --- names that become paths, scores that would be nonsense ------------------------------------
+
+def _predictions(tmp_path, scale=None):
+    import numpy as np
+
+    from symoden_bench import score
+    t = score.template("pendulum-qp", n_train=4)
+    preds = {k: np.repeat(t[k]["x0"][:, None], t[k]["shape"][1], axis=1)
+             for k in score.PREDICTION_SPLITS}
+    if scale is not None:
+        preds["test"] = preds["test"] * 0 + scale
+    return str(score.write_predictions(tmp_path / f"p{scale}.npz", preds))
+
+
+@pytest.mark.parametrize("name", ["x/../../../../ESCAPED", "..", "a b", "", "_x", "x" * 65])
+def test_a_score_name_that_is_not_a_plain_name_is_refused_before_any_file(tmp_path, name,
+                                                                         capsys):
+    from symoden_bench import cli
+    work = tmp_path / "a" / "b" / "c" / "d"
+    work.mkdir(parents=True)
+    rc = cli.main(["score", "--task", "pendulum-qp", "--n-train", "4", "--predictions",
+                   _predictions(tmp_path), "--results", str(work / "S"), f"--name={name}"])
+    assert rc == 1 and "is not a plain name" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == sorted(
+        ["a", "b", "c", "d", f"p{None}.npz"])              # not even the store was made
+
+
+def test_score_refuses_predictions_whose_error_overflows(tmp_path, capsys):
+    from symoden_bench import cli
+    rc = cli.main(["score", "--task", "pendulum-qp", "--n-train", "4", "--predictions",
+                   _predictions(tmp_path, 1e200), "--results", str(tmp_path / "S")])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.count("\n") == 1 and "test split's error is inf" in err, err
+    assert not (tmp_path / "S" / "runs").exists() or not list((tmp_path / "S" / "runs").iterdir())
+
+
+def test_score_refuses_a_field_of_the_wrong_shape(tmp_path, capsys):
+    import torch
+
+    from symoden_bench import score
+    with pytest.raises(ValueError, match=r"returned \(\d+, 1\) for x of shape \(\d+, 2\)"):
+        score.score_model(lambda x, u: torch.zeros(len(x), 1, dtype=x.dtype), "pendulum-qp",
+                          n_train=4)
+    with pytest.raises(ValueError, match="score test.mean is inf"):
+        score.check_finite({"test": {"mean": float("inf")}}, "mine")
+
+
+def test_score_imports_a_field_from_the_current_folder(tmp_path):
+    (tmp_path / "myfield.py").write_text(
+        "import torch\ndef zero(x, u):\n    return torch.zeros_like(x)\n")
+    # as the console script runs it: the current folder is not on sys.path (-I)
+    import symoden_bench
+    root = str(Path(symoden_bench.__file__).resolve().parents[1])
+    cli = [sys.executable, "-I", "-c", f"import sys; sys.path.insert(0, {root!r}); "
+           "from symoden_bench.cli import main; sys.exit(main())"]
+    r = subprocess.run([*cli, "score", "--task", "pendulum-qp", "--n-train", "4", "--field",
+                        "myfield:zero"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([*cli, "score", "--task", "pendulum-qp", "--n-train", "4", "--field",
+                        "nosuch:zero"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 1 and r.stderr.startswith("error: --field nosuch:zero: cannot import")
+    assert r.stderr.count("\n") == 1
