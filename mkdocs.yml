@@ -24,9 +24,12 @@ exclude_docs: |
   results/**/*.txt
   results/**/*.html
 
-# The stores' reports are reached from the results page, not the navigation.
+# Pages built but left out of the navigation without a warning: the stores' reports (reached
+# from the results page) and docs/reliability.md until it is written; when it is, add
+# `- Reliability: reliability.md` to nav below.
 not_in_nav: |
-  results/**/report.md
+  results/**/*.md
+  reliability.md
 
 validation:
   omitted_files: warn
