@@ -1,0 +1,222 @@
+"""What every symoden-bench environment shares: the physics of a benchmark MJCF file, and a
+`dm_control.suite.base.Task` that brings the system upright and holds it there.
+
+A domain module (`pendulum`, `cartpole`, `acrobot`) subclasses `UprightTask` with its system,
+its start, its default limits and its tilts (link angles from upright); `environment` builds the
+`dm_control.rl.control.Environment` from such a class and the user's options.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from numbers import Real
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+from dm_control import mujoco
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_control.utils import rewards
+from dm_env import specs
+
+from symoden_bench import systems, tasks
+
+ANGLE_TOL = 0.05
+"""rad: a link within this of upright earns its full uprightness (control.py's success rule)."""
+OFFSET_TOL = 0.05
+"""m: a cart within this of the rail's centre earns its full centring."""
+SPEED_TOL = 0.05
+"""rad/s and m/s: a state whose velocity norm is within this counts as at rest."""
+SPEED_MARGIN = 5.0
+"""rad/s and m/s: past SPEED_TOL by this, the stillness factor falls to its floor's 0.1 share."""
+INIT_NOISE = 0.05
+"""Default half-width of the uniform perturbation of the start: rad or m on q, per s on v."""
+
+
+def wrap(a):
+    """Angles into (-pi, pi], rad."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2 * np.pi)
+
+
+class Physics(mujoco.Physics):
+    """The dm_control physics of one benchmark MJCF file (``mjcf/<system>.xml``, as is)."""
+
+    @classmethod
+    def of_system(cls, name: str) -> "Physics":
+        """The physics of system ``name``, from the file `systems.mjcf_dir` finds."""
+        path = systems.mjcf_dir() / f"{name}.xml"
+        if not path.is_file():
+            raise systems.ModelFileError(f"MJCF file of system {name!r} not found: {path}")
+        physics = cls.from_xml_path(str(path))
+        physics.xml_path = path
+        return physics
+
+    def state_qv(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of (q, v): generalised coordinates (nq,), rad or m, and velocities (nq,)."""
+        return self.data.qpos.copy(), self.data.qvel.copy()
+
+
+def _positive_finite(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, Real) or not (
+            math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def _vector(name: str, value, n: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64).reshape(-1) if not isinstance(value, str) else None
+    if arr is None or arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be {n} finite number(s), got {value!r}")
+    return arr
+
+
+class UprightTask(base.Task):
+    """Bring the system upright and hold it at rest, from a start perturbed by the task's
+    `random`; the benchmark task `benchmark_task` (symoden_bench.tasks) gives the observation
+    and the control interval dt.
+
+    Observation: ``position`` (the task's embedded positions, e.g. (x, cos phi, sin phi)) then
+    ``velocity`` (v = dq/dt, (nq,)); concatenated, exactly ``benchmark_task.observe(q, v)``.
+    Action: u (nu,), N or N m, limited to |u_i| <= u_max_i (beyond it, clipped). Reward in [0, 1]:
+    the product of uprightness (1 within ANGLE_TOL of upright per link, 0 hanging), centring
+    (translational coordinates; 1/2 at the margin), stillness (1 at rest, 1/2 fast) and small
+    control (4/5 at |u| = u_max), each a `dm_control.utils.rewards.tolerance`.
+    """
+
+    system: ClassVar[str]
+    """The symoden_bench.systems name, also the MJCF file's stem."""
+    benchmark_task: ClassVar[str]
+    """The symoden_bench.tasks name whose observation and dt the environment uses."""
+    q_start: ClassVar[tuple[float, ...]]
+    """The unperturbed start, rad or m."""
+    u_max_default: ClassVar[tuple[float, ...]]
+    """Default actuator limits, one per actuator in MJCF order, N or N m."""
+    time_limit_default: ClassVar[float]
+    """Default episode length, s."""
+    offset_margin: float = 2.4
+    """m: a translational offset this far past OFFSET_TOL drops its centring factor to 0.55."""
+
+    def __init__(self, *, u_max=None, init_noise: float = INIT_NOISE, q0=None, v0=None,
+                 random=None):
+        super().__init__(random=random)
+        self.sys = systems.load(self.system)
+        self.learning_task = tasks.get(self.benchmark_task)
+        nq, nu = self.sys.nq, self.sys.nu
+        u_max = self.u_max_default if u_max is None else u_max
+        if isinstance(u_max, Real) and not isinstance(u_max, bool):
+            u_max = (u_max,) * nu
+        if isinstance(u_max, (str, bytes)) or not hasattr(u_max, "__len__") or len(u_max) != nu:
+            raise ValueError(f"u_max must be a number > 0 or {nu} of them (one per actuator "
+                             f"{self.sys.controls}), got {u_max!r}")
+        self.u_max = np.array([_positive_finite("u_max", x) for x in u_max])
+        if isinstance(init_noise, bool) or not isinstance(init_noise, Real) or not (
+                math.isfinite(init_noise) and init_noise >= 0):
+            raise ValueError(f"init_noise must be a finite number >= 0, got {init_noise!r}")
+        self.init_noise = float(init_noise)
+        self.q0 = _vector("q0", self.q_start if q0 is None else q0, nq)
+        self.v0 = _vector("v0", np.zeros(nq) if v0 is None else v0, nq)
+
+    # --- the suite's Task interface ------------------------------------------------------------
+    def initialize_episode(self, physics: Physics) -> None:
+        """q = q0 + U(-s, s), v = v0 + U(-s, s) per coordinate, s = init_noise, from `random`."""
+        nq, s = self.sys.nq, self.init_noise
+        physics.data.qpos[:] = self.q0 + self.random.uniform(-s, s, nq)
+        physics.data.qvel[:] = self.v0 + self.random.uniform(-s, s, nq)
+        physics.data.ctrl[:] = 0.0
+        super().initialize_episode(physics)
+
+    def action_spec(self, physics: Physics) -> specs.BoundedArray:
+        """u (nu,) float64 within +-u_max."""
+        return specs.BoundedArray((self.sys.nu,), np.float64, -self.u_max, self.u_max,
+                                  name="\t".join(self.sys.controls))
+
+    def before_step(self, action, physics: Physics) -> None:
+        """Set the actuators to ``action`` clipped to +-u_max; a non-finite or misshapen action is
+        refused (ValueError) before it reaches MuJoCo."""
+        u = np.asarray(getattr(action, "continuous_actions", action), dtype=np.float64)
+        if u.shape != (self.sys.nu,) and u.size == self.sys.nu:
+            u = u.reshape(self.sys.nu)
+        if u.shape != (self.sys.nu,):
+            raise ValueError(f"action must have shape ({self.sys.nu},), got {u.shape}")
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"action has a non-finite entry: {u}")
+        physics.set_control(np.clip(u, -self.u_max, self.u_max))
+
+    def get_observation(self, physics: Physics) -> OrderedDict:
+        """``position`` (obs_dim - nq,) and ``velocity`` (nq,): the benchmark task's observation."""
+        q, v = physics.state_qv()
+        x = np.asarray(self.learning_task.observe(q, v), dtype=np.float64)
+        nq = self.sys.nq
+        return OrderedDict(position=x[:-nq], velocity=x[-nq:])
+
+    def get_reward(self, physics: Physics) -> float:
+        q, v = physics.state_qv()
+        return self.reward(q, v, physics.control())
+
+    def get_termination(self, physics: Physics):
+        """None while the episode goes on; 0.0 (terminal) when a rule of the task is broken."""
+        q, _ = physics.state_qv()
+        return 0.0 if self.out_of_range(q) else None
+
+    # --- the domain's geometry (subclasses) -------------------------------------------------------
+    def tilts(self, q: np.ndarray) -> np.ndarray:
+        """Each link's angle from upright in the world, (n_links,), rad in (-pi, pi]."""
+        raise NotImplementedError
+
+    def offsets(self, q: np.ndarray) -> np.ndarray:
+        """Translational coordinates' offsets from their targets, (n,), m (none by default)."""
+        return np.zeros(0)
+
+    def out_of_range(self, q: np.ndarray) -> bool:
+        """Whether q breaks a rule of the task that ends the episode (none by default)."""
+        return False
+
+    # --- reward -----------------------------------------------------------------------------------
+    def reward(self, q: np.ndarray, v: np.ndarray, u: np.ndarray) -> float:
+        """The reward (in [0, 1]) of state q, v (nq,) under control u (nu,)."""
+        tilt = np.abs(self.tilts(q))
+        upright = np.prod(rewards.tolerance(tilt, bounds=(0.0, ANGLE_TOL),
+                                            margin=np.pi - ANGLE_TOL, sigmoid="cosine",
+                                            value_at_margin=0.0))
+        offset = self.offsets(q)
+        centred = 1.0
+        if offset.size:
+            c = rewards.tolerance(offset, bounds=(-OFFSET_TOL, OFFSET_TOL),
+                                  margin=self.offset_margin)
+            centred = float(np.prod((1.0 + c) / 2.0))
+        speed = float(np.linalg.norm(v))
+        still = (1.0 + rewards.tolerance(speed, bounds=(0.0, SPEED_TOL), margin=SPEED_MARGIN)) / 2
+        effort = rewards.tolerance(np.asarray(u, dtype=np.float64) / self.u_max, margin=1.0,
+                                   value_at_margin=0.0, sigmoid="quadratic")
+        small_control = (4.0 + float(np.mean(effort))) / 5.0
+        return float(upright * centred * still * small_control)
+
+    # --- for users ----------------------------------------------------------------------------
+    @property
+    def xml_path(self) -> Path:
+        return self.sys.xml_path
+
+
+def environment(task_cls: type[UprightTask], *, time_limit: float | None = None,
+                flat_observation: bool = False, **task_options) -> control.Environment:
+    """A `control.Environment` of ``task_cls`` with its options; control interval the benchmark
+    task's dt, episodes of ``time_limit`` s (a whole number of dt; default the class's)."""
+    task = task_cls(**task_options)
+    dt = task.learning_task.dt
+    time_limit = task_cls.time_limit_default if time_limit is None else time_limit
+    time_limit = _positive_finite("time_limit", time_limit)
+    n_steps = round(time_limit / dt)
+    if n_steps < 1 or not math.isclose(n_steps * dt, time_limit, rel_tol=1e-9):
+        raise ValueError(f"time_limit must be a whole number of control steps of dt = {dt} s, "
+                         f"got {time_limit!r}")
+    if not isinstance(flat_observation, bool):
+        raise ValueError(f"flat_observation must be True or False, got {flat_observation!r}")
+    physics = Physics.of_system(task.system)
+    task.time_limit, task.n_steps = time_limit, n_steps
+    # dm_control ends an episode once step_count >= time_limit / control_timestep; n - 1/2 steps
+    # ends it at exactly n steps whatever the rounding of n * dt / dt
+    env = control.Environment(physics, task, time_limit=(n_steps - 0.5) * dt,
+                              control_timestep=dt, flat_observation=flat_observation)
+    return env

@@ -1,0 +1,381 @@
+"""symoden_bench.envs: the dm_control environments (dm_env's contract, the physics they step, the
+rewards and rules of their tasks, their options) and their gymnasium ids (gymnasium's own
+check_env)."""
+
+from __future__ import annotations
+
+import math
+import re
+import subprocess
+import sys
+import unittest
+import warnings
+
+import dm_env
+import numpy as np
+import pytest
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_env import specs, test_utils
+
+from symoden_bench import envs, systems
+
+UPRIGHT = {"pendulum": (math.pi,), "cartpole": (0.0, 0.0), "cartpole-fa": (0.0, 0.0),
+           "acrobot": (math.pi, 0.0), "acrobot-fa": (math.pi, 0.0)}
+HANGING = {"pendulum": (0.0,), "cartpole": (0.0, math.pi), "cartpole-fa": (0.0, math.pi),
+           "acrobot": (0.0, 0.0), "acrobot-fa": (0.0, 0.0)}
+SWINGUPS = [(d, t) for d, t in envs.ALL_TASKS if t == "swingup"]
+CARTS = [(d, t) for d, t in envs.ALL_TASKS if d.startswith("cartpole")]
+ENERGY_RTOL = 1e-6
+"""Unforced, an episode's energy stays within this share of its start's (RK4 at dt / 4: measured
+at most 1.4e-7 of it)."""
+
+
+def _ids(pairs):
+    return [f"{d}-{t}" for d, t in pairs]
+
+
+def _run(env, action=None):
+    """Every TimeStep of one episode from reset, under zero (or the given) action."""
+    nu = env.action_spec().shape[0]
+    steps = [env.reset()]
+    while not steps[-1].last():
+        steps.append(env.step(np.zeros(nu) if action is None else action))
+    return steps
+
+
+def _x(obs):
+    return np.concatenate([obs["position"], obs["velocity"]])
+
+
+def test_all_tasks_cover_every_system():
+    assert envs.ALL_TASKS == (("pendulum", "swingup"), ("cartpole", "swingup"),
+                              ("cartpole-fa", "upright"), ("acrobot", "swingup"),
+                              ("acrobot-fa", "upright"))
+    assert {d for d, _ in envs.ALL_TASKS} == set(systems.names())
+
+
+# --- dm_env's contract ---------------------------------------------------------------------------
+def _contract_case(domain, task):
+    class Case(test_utils.EnvironmentTestMixin, unittest.TestCase):
+        def make_object_under_test(self):
+            return envs.load(domain, task, random=0, time_limit=5 * _dt(domain, task))
+
+        def make_action_sequence(self):          # 3 episodes of 5 steps: LAST, then FIRST again
+            rng = np.random.default_rng(0)
+            spec = self.environment.action_spec()
+            for _ in range(16):
+                yield rng.uniform(spec.minimum, spec.maximum)
+    Case.__name__ = Case.__qualname__ = f"TestContract_{domain.replace('-', '_')}_{task}"
+    return Case
+
+
+def _dt(domain, task):
+    return envs.load(domain, task).task.learning_task.dt
+
+
+for _d, _t in envs.ALL_TASKS:
+    _case = _contract_case(_d, _t)
+    globals()[_case.__name__] = _case
+del _d, _t, _case
+
+
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_specs_and_environment(domain, task):
+    env = envs.load(domain, task, random=0)
+    sys_, learning = systems.load(domain), env.task.learning_task
+    assert isinstance(env, control.Environment) and isinstance(env.task, base.Task)
+    assert learning.system == domain
+    obs_spec = env.observation_spec()
+    assert list(obs_spec) == ["position", "velocity"]
+    assert all(type(s) is specs.Array and s.dtype == np.float64 for s in obs_spec.values())
+    assert obs_spec["position"].shape == (learning.obs_dim - sys_.nq,)
+    assert obs_spec["velocity"].shape == (sys_.nq,)
+    act = env.action_spec()
+    assert type(act) is specs.BoundedArray and act.shape == (sys_.nu,) and act.dtype == np.float64
+    assert np.all(np.isfinite(act.minimum)) and np.all(act.maximum > 0)
+    np.testing.assert_array_equal(act.maximum, env.task.u_max)
+    np.testing.assert_array_equal(act.minimum, -env.task.u_max)
+    # the project's MJCF, unchanged: the same file and model as the system's
+    assert env.task.xml_path == systems.mjcf_dir() / f"{domain}.xml"
+    assert env.physics.timestep() == sys_.timestep
+    np.testing.assert_array_equal(env.physics.model.body_mass, sys_.model.body_mass)
+    np.testing.assert_array_equal(env.physics.model.body_inertia, sys_.model.body_inertia)
+    assert not env.physics.model.actuator_ctrllimited.any()
+    # control at the learning task's dt, four MJCF steps of dt / 4
+    assert math.isclose(env.control_timestep(), learning.dt, rel_tol=1e-12)
+    assert round(learning.dt / env.physics.timestep()) == 4
+
+
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_step_types_discount_reward_and_time_limit(domain, task):
+    env = envs.load(domain, task, random=1)
+    n = env.task.n_steps
+    assert n == round(env.task.time_limit / env.task.learning_task.dt) and n >= 100
+    rng = np.random.default_rng(1)
+    spec = env.action_spec()
+    step = env.reset()
+    assert step.step_type is dm_env.StepType.FIRST and step.reward is None and step.discount is None
+    types, rewards = [], []
+    while not step.last():
+        u = rng.uniform(spec.minimum, spec.maximum)
+        if domain.startswith("cartpole"):     # keep the cart on the rail: a PD law on x
+            x, xdot = env.physics.data.qpos[0], env.physics.data.qvel[0]
+            u[0] = 0.2 * u[0] - 20.0 * x - 10.0 * xdot
+        step = env.step(u)
+        types.append(step.step_type)
+        rewards.append(step.reward)
+        assert step.discount == 1.0        # the episode is not ended by a rule of the task here
+        assert all(np.all(np.isfinite(o)) for o in step.observation.values())
+    assert types == [dm_env.StepType.MID] * (n - 1) + [dm_env.StepType.LAST]
+    assert all(isinstance(r, float) and 0.0 <= r <= 1.0 for r in rewards)
+    assert env.step(np.zeros(spec.shape)).step_type is dm_env.StepType.FIRST
+    short = envs.load(domain, task, time_limit=20 * env.task.learning_task.dt)
+    assert len(_run(short)) == 21
+
+
+# --- the physics it steps ------------------------------------------------------------------------
+@pytest.mark.parametrize("domain,task", SWINGUPS, ids=_ids(SWINGUPS))
+@pytest.mark.parametrize("start", ["default", "wide"])
+def test_unforced_swingup_conserves_energy_and_observes_the_task(domain, task, start):
+    sys_ = systems.load(domain)
+    q0 = None if start == "default" else np.add(HANGING[domain], [0.0] * (sys_.nq - 1) + [2.0])
+    env = envs.load(domain, task, random=3, q0=q0)
+    learning = env.task.learning_task
+    energies, step = [], env.reset()
+    while True:
+        q, v = env.physics.state_qv()
+        np.testing.assert_array_equal(_x(step.observation), learning.observe(q, v))
+        energies.append(sys_.energy(q, v))
+        if step.last():
+            break
+        step = env.step(np.zeros(sys_.nu))
+    energies = np.array(energies)
+    assert len(energies) == env.task.n_steps + 1
+    assert energies[0] > 0 and np.ptp(energies) > 0
+    assert np.abs(energies - energies[0]).max() <= ENERGY_RTOL * energies[0]
+    if start == "default":               # hanging: V(start) is the minimum, near 0
+        assert sys_.potential(np.asarray(env.task.q0)) == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_step_equals_system_simulate(domain, task):
+    env = envs.load(domain, task, random=4)
+    sys_, dt = systems.load(domain), env.task.learning_task.dt
+    rng = np.random.default_rng(4)
+    env.reset()
+    for k in range(30):
+        q, v = env.physics.state_qv()
+        u = rng.uniform(-1.0, 1.0, sys_.nu) * env.task.u_max
+        asked = u * (3.0 if k % 5 == 4 else 1.0)        # beyond the limit: clipped to it
+        env.step(asked)
+        q1, v1 = env.physics.state_qv()
+        qs, vs = sys_.simulate(q[None], v[None], np.clip(asked, -env.task.u_max,
+                                                         env.task.u_max)[None], 1, dt)
+        np.testing.assert_allclose(q1, qs[0, 1], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(v1, vs[0, 1], rtol=0, atol=1e-12)
+        assert env.physics.time() == pytest.approx((k + 1) * dt, rel=1e-12)
+
+
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_seeded_starts_near_the_start(domain, task):
+    def start(random, **kw):
+        env = envs.load(domain, task, random=random, **kw)
+        env.reset()
+        return np.concatenate(env.physics.state_qv()), env
+
+    a, env = start(7)
+    b, _ = start(np.random.RandomState(7))
+    c, _ = start(8)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    nq = len(env.task.q0)
+    assert np.all(np.abs(a[:nq] - env.task.q0) <= env.task.init_noise)
+    assert np.all(np.abs(a[nq:]) <= env.task.init_noise)
+    if task == "swingup":
+        np.testing.assert_array_equal(env.task.q0, HANGING[domain])
+    exact, _ = start(9, q0=UPRIGHT[domain], v0=np.ones(nq), init_noise=0.0)
+    np.testing.assert_array_equal(exact, [*UPRIGHT[domain], *np.ones(nq)])
+
+
+# --- the task's rewards and rules ----------------------------------------------------------------
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_reward_is_one_upright_at_rest_and_small_hanging(domain, task):
+    nu = systems.load(domain).nu
+    up = envs.load(domain, task, q0=UPRIGHT[domain], init_noise=0.0)
+    up.reset()
+    assert up.task.get_reward(up.physics) == 1.0
+    assert up.step(np.zeros(nu)).reward > 1 - 1e-9          # the unstable rest, one dt later
+    assert up.step(up.task.u_max).reward < 1.0               # control costs
+    down = envs.load(domain, task, q0=HANGING[domain], init_noise=0.0)
+    down.reset()
+    assert down.task.get_reward(down.physics) < 0.1
+    for seed in range(5):
+        steps = _run(envs.load(domain, task, q0=HANGING[domain], random=seed,
+                               time_limit=5 * up.task.learning_task.dt))
+        assert all(s.reward < 0.1 for s in steps[1:])
+    moving = envs.load(domain, task, q0=UPRIGHT[domain], v0=np.full(len(UPRIGHT[domain]), 3.0),
+                       init_noise=0.0)
+    moving.reset()
+    assert moving.task.get_reward(moving.physics) < 0.75
+    if domain.startswith("acrobot"):     # link 1 up, link 2 hanging: not upright
+        half = envs.load(domain, task, q0=(math.pi, math.pi), init_noise=0.0)
+        half.reset()
+        assert half.task.get_reward(half.physics) < 0.1
+    if domain.startswith("cartpole"):    # upright but off centre: less
+        off = envs.load(domain, task, q0=(2.0, 0.0), init_noise=0.0)
+        off.reset()
+        assert off.task.get_reward(off.physics) < 0.9
+
+
+@pytest.mark.parametrize("domain,task", CARTS, ids=_ids(CARTS))
+@pytest.mark.parametrize("cart_limit", [None, 1.0])
+def test_cart_range_ends_the_episode(domain, task, cart_limit):
+    kw = {} if cart_limit is None else {"cart_limit": cart_limit}
+    env = envs.load(domain, task, q0=(0.0, math.pi), v0=(4.0, 0.0), init_noise=0.0, **kw)
+    limit = 2.4 if cart_limit is None else cart_limit
+    steps, xs = [env.reset()], [0.0]
+    while not steps[-1].last():
+        steps.append(env.step(np.zeros(env.action_spec().shape)))
+        xs.append(env.physics.state_qv()[0][0])
+    assert steps[-1].discount == 0.0 and len(steps) - 1 < env.task.n_steps
+    assert abs(xs[-1]) > limit and all(abs(x) <= limit for x in xs[:-1])
+    # inside the range, nothing ends early
+    assert _run(envs.load(domain, task, q0=(0.0, math.pi), init_noise=0.0))[-1].discount == 1.0
+
+
+# --- bad input ------------------------------------------------------------------------------
+@pytest.mark.parametrize("args,kwargs,match", [
+    (("pendulm", "swingup"), {}, r"unknown domain 'pendulm'; known domains: pendulum, cartpole"),
+    (("pendulum", "upright"), {}, r"unknown task 'upright' of domain 'pendulum'; known tasks: "
+                                  r"swingup \(all: pendulum-swingup, cartpole-swingup"),
+    (("cartpole-fa", "swingup"), {}, r"known tasks: upright"),
+    (("pendulum", "swingup"), {"cart_limit": 2.0}, r"unknown option\(s\) 'cart_limit' .*known "
+                                                   r"options: u_max, time_limit"),
+    (("acrobot", "swingup"), {"umax": 2.0, "seed": 1}, r"'seed', 'umax'"),
+    (("pendulum", "swingup"), {"u_max": 0.0}, r"u_max must be a finite number > 0"),
+    (("pendulum", "swingup"), {"u_max": -2.0}, r"u_max must be a finite number > 0"),
+    (("pendulum", "swingup"), {"u_max": float("inf")}, r"u_max must be a finite number > 0"),
+    (("pendulum", "swingup"), {"u_max": float("nan")}, r"u_max must be a finite number > 0"),
+    (("pendulum", "swingup"), {"u_max": True}, r"u_max must be"),
+    (("pendulum", "swingup"), {"u_max": "2"}, r"u_max must be"),
+    (("acrobot-fa", "upright"), {"u_max": (1.0, 2.0, 3.0)}, r"u_max must be .* 2 of them"),
+    (("acrobot-fa", "upright"), {"u_max": (1.0, 0.0)}, r"u_max must be a finite number > 0"),
+    (("pendulum", "swingup"), {"time_limit": 0.0}, r"time_limit must be a finite number > 0"),
+    (("pendulum", "swingup"), {"time_limit": 0.33}, r"whole number of control steps of dt = 0.05"),
+    (("cartpole", "swingup"), {"cart_limit": 0.0}, r"cart_limit must be a finite number > 0"),
+    (("cartpole", "swingup"), {"cart_limit": float("nan")}, r"cart_limit must be"),
+    (("cartpole", "swingup"), {"init_noise": -0.1}, r"init_noise must be a finite number >= 0"),
+    (("cartpole", "swingup"), {"q0": (0.0,)}, r"q0 must be 2 finite number"),
+    (("cartpole", "swingup"), {"v0": (0.0, float("nan"))}, r"v0 must be 2 finite number"),
+    (("cartpole", "swingup"), {"flat_observation": 1}, r"flat_observation must be True or False"),
+])
+def test_bad_names_and_options_are_refused(args, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        envs.load(*args, **kwargs)
+
+
+def test_bad_actions_are_refused_and_limits_are_options():
+    env = envs.load("pendulum", "swingup", u_max=2.0, random=0)
+    assert env.action_spec().maximum.tolist() == [2.0]
+    env.reset()
+    with pytest.raises(ValueError, match="non-finite"):
+        env.step([float("nan")])
+    with pytest.raises(ValueError, match=r"shape \(1,\)"):
+        env.step([1.0, 2.0])
+    env.step([5.0])
+    assert env.physics.control().tolist() == [2.0]
+    fa = envs.load("acrobot-fa", "upright", u_max=(3.0, 4.0))
+    assert fa.action_spec().maximum.tolist() == [3.0, 4.0]
+
+
+def test_flat_observation_is_the_task_observation():
+    env = envs.load("cartpole", "swingup", random=0, flat_observation=True)
+    obs = env.reset().observation
+    assert list(obs) == ["observations"] and obs["observations"].shape == (5,)
+    np.testing.assert_array_equal(obs["observations"],
+                                  env.task.learning_task.observe(*env.physics.state_qv()))
+
+
+# --- gymnasium -----------------------------------------------------------------------------
+ADVISORY = (r"recommend using a symmetric and normalized space",
+            r"observation space (minimum|maximum) value is -?infinity")
+"""check_env's advice that these physical environments decline (actions in N and N m,
+velocities unbounded); any other warning fails."""
+
+
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_gymnasium_ids_pass_check_env(domain, task):
+    import gymnasium
+    from gymnasium.utils.env_checker import check_env
+
+    env_id = f"symoden_bench/{domain}-{task}-v0"
+    assert env_id in envs.GYM_IDS and env_id in gymnasium.registry
+    env = gymnasium.make(env_id)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check_env(env.unwrapped)
+        other = [str(w.message) for w in caught
+                 if not any(re.search(p, str(w.message)) for p in ADVISORY)]
+        assert not other
+        obs, _ = env.reset(seed=5)
+        assert env.unwrapped.task.learning_task.system == domain
+        np.testing.assert_array_equal(
+            _x(obs), env.unwrapped.task.learning_task.observe(*env.unwrapped.physics.state_qv()))
+        assert env.action_space.shape == env.unwrapped.action_spec().shape
+    finally:
+        env.close()
+
+
+def test_gymnasium_options_and_termination():
+    import gymnasium
+
+    env = gymnasium.make("symoden_bench/cartpole-swingup-v0", u_max=3.0, v0=(5.0, 0.0),
+                         init_noise=0.0)
+    try:
+        assert env.action_space.high.tolist() == [3.0]
+        env.reset(seed=0)
+        for _ in range(200):
+            _, reward, terminated, truncated, _ = env.step(np.zeros(1))
+            assert 0.0 <= reward <= 1.0
+            if terminated or truncated:
+                break
+        assert terminated and not truncated
+    finally:
+        env.close()
+    env = gymnasium.make("symoden_bench/pendulum-swingup-v0", time_limit=0.5)
+    try:
+        env.reset(seed=0)
+        ends = [env.step(np.zeros(1))[2:4] for _ in range(10)]
+        assert ends == [(False, False)] * 9 + [(False, True)]
+    finally:
+        env.close()
+
+
+def test_gymnasium_registration_is_idempotent():
+    import gymnasium
+
+    before = {k: v for k, v in gymnasium.registry.items() if k.startswith("symoden_bench/")}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        again = envs.register_gymnasium()
+    assert again == envs.GYM_IDS and len(again) == len(envs.ALL_TASKS)
+    after = {k: v for k, v in gymnasium.registry.items() if k.startswith("symoden_bench/")}
+    assert after == before and set(after) == set(again)
+
+
+@pytest.mark.parametrize("absent", [("gymnasium", "shimmy"), ("shimmy",)])
+def test_without_gymnasium_or_shimmy_only_dm_control(absent):
+    code = (f"import sys\nfor m in {absent!r}: sys.modules[m] = None\n"
+            "from symoden_bench import envs\n"
+            "assert envs.GYM_IDS == (), envs.GYM_IDS\n"
+            "assert envs.register_gymnasium() == ()\n"
+            "env = envs.load('acrobot', 'swingup', random=0)\n"
+            "env.reset(); assert env.step([0.5]).reward >= 0\n"
+            "g = sys.modules.get('gymnasium')\n"
+            "assert g is None or not any(k.startswith('symoden_bench/') for k in g.registry)\n"
+            "print('ok')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
