@@ -130,8 +130,9 @@ def test_step_types_discount_reward_and_time_limit(domain, task):
     assert types == [dm_env.StepType.MID] * (n - 1) + [dm_env.StepType.LAST]
     assert all(isinstance(r, float) and 0.0 <= r <= 1.0 for r in rewards)
     assert env.step(np.zeros(spec.shape)).step_type is dm_env.StepType.FIRST
-    short = envs.load(domain, task, time_limit=20 * env.task.learning_task.dt)
-    assert len(_run(short)) == 21
+    for k in (1, 3, 6, 7, 14, 20):        # k dt / dt rounds above k for k = 3, 6 (0.05 s), 7, 14 (0.02 s)
+        short = envs.load(domain, task, time_limit=k * env.task.learning_task.dt)
+        assert len(_run(short)) == k + 1 and short.task.n_steps == k
 
 
 # --- the physics it steps ------------------------------------------------------------------------
@@ -226,6 +227,22 @@ def test_reward_is_one_upright_at_rest_and_small_hanging(domain, task):
         off = envs.load(domain, task, q0=(2.0, 0.0), init_noise=0.0)
         off.reset()
         assert off.task.get_reward(off.physics) < 0.9
+
+
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_reward_in_unit_interval_everywhere(domain, task):
+    env = envs.load(domain, task)
+    nq, u_max = len(env.task.q0), env.task.u_max
+    rng = np.random.default_rng(11)
+    n = 3000
+    q = rng.uniform(-3.0, 3.0, (n, nq)) * np.where(rng.random((n, 1)) < 0.5, 1.0, 4.0)
+    v = rng.normal(0.0, 3.0, (n, nq)) * (rng.random((n, 1)) < 0.7)
+    q[: n // 3] = UPRIGHT[domain] + rng.normal(0.0, 0.02, (n // 3, nq)) * (rng.random((n // 3, 1)) < 0.5)
+    u = rng.uniform(-1.0, 1.0, (n, len(u_max))) * u_max * (rng.random((n, 1)) < 0.7)
+    u[::7] = np.sign(rng.normal(size=(len(u[::7]), len(u_max)))) * u_max     # at the limits
+    r = np.array([env.task.reward(*row) for row in zip(q, v, u)])
+    assert np.all((r >= 0.0) & (r <= 1.0))
+    assert r.max() == 1.0 and r.min() < 1e-3      # both ends are reached
 
 
 @pytest.mark.parametrize("domain,task", CARTS, ids=_ids(CARTS))
@@ -379,3 +396,21 @@ def test_without_gymnasium_or_shimmy_only_dm_control(absent):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+def test_gymnasium_rgb_array_renders_the_mjcf_scene():
+    import gymnasium
+
+    env = gymnasium.make("symoden_bench/pendulum-swingup-v0", render_mode="rgb_array",
+                         render_kwargs={"width": 64, "height": 48, "camera_id": "front"},
+                         q0=(math.pi / 2,), init_noise=0.0)
+    try:
+        env.reset(seed=0)
+        first = env.render()
+        for _ in range(10):
+            env.step(np.zeros(1))
+        later = env.render()
+    finally:
+        env.close()
+    assert first.shape == later.shape == (48, 64, 3) and first.dtype == np.uint8
+    assert first.std() > 0 and np.abs(first.astype(int) - later).max() > 0   # the rod moved
