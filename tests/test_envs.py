@@ -10,6 +10,7 @@ import subprocess
 import sys
 import unittest
 import warnings
+from pathlib import Path
 
 import dm_env
 import numpy as np
@@ -286,6 +287,12 @@ def test_cart_range_ends_the_episode(domain, task, cart_limit):
     (("cartpole", "swingup"), {"q0": (0.0,)}, r"q0 must be 2 finite number"),
     (("cartpole", "swingup"), {"v0": (0.0, float("nan"))}, r"v0 must be 2 finite number"),
     (("cartpole", "swingup"), {"flat_observation": 1}, r"flat_observation must be True or False"),
+    (("cartpole", "swingup"), {"q0": "0 1"}, r"q0 must be 2 finite number"),
+    (("cartpole", "swingup"), {"q0": {"x": 0}}, r"q0 must be 2 finite number"),
+    (("pendulum", "swingup"), {"u_max": np.array(-1.0)}, r"u_max must be a finite number > 0"),
+    (("pendulum", "swingup"), {"random": "seed"}, r"random must be None, an int seed >= 0"),
+    (("pendulum", "swingup"), {"random": -1}, r"random must be None, an int seed >= 0"),
+    (("pendulum", "swingup"), {"random": 1.5}, r"random must be None, an int seed >= 0"),
 ])
 def test_bad_names_and_options_are_refused(args, kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -414,3 +421,25 @@ def test_gymnasium_rgb_array_renders_the_mjcf_scene():
         env.close()
     assert first.shape == later.shape == (48, 64, 3) and first.dtype == np.uint8
     assert first.std() > 0 and np.abs(first.astype(int) - later).max() > 0   # the rod moved
+
+
+def test_envs_load_the_mjcf_inside_an_installed_package(tmp_path):
+    """Laid out as the wheel lays it (symoden_bench/mjcf/, no checkout beside it), every
+    environment reads its model from inside the package."""
+    import shutil
+
+    root = Path(__file__).resolve().parent.parent
+    site = tmp_path / "site"
+    shutil.copytree(root / "symoden_bench", site / "symoden_bench",
+                    ignore=shutil.ignore_patterns("__pycache__", "mjcf"))
+    shutil.copytree(root / "mjcf", site / "symoden_bench" / "mjcf")
+    code = ("from symoden_bench import envs\n"
+            "for d, t in envs.ALL_TASKS:\n"
+            "    e = envs.load(d, t, random=0); e.reset(); e.step([0.0] * e.action_spec().shape[0])\n"
+            "    print(e.task.xml_path)\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                         text=True, env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"},
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    paths = [Path(p) for p in out.stdout.split()]
+    assert paths == [site / "symoden_bench" / "mjcf" / f"{d}.xml" for d, _ in envs.ALL_TASKS]
