@@ -66,7 +66,11 @@ def _positive_finite(name: str, value) -> float:
 
 
 def _vector(name: str, value, n: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64).reshape(-1) if not isinstance(value, str) else None
+    try:
+        arr = None if isinstance(value, (str, bytes)) else np.asarray(
+            value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        arr = None
     if arr is None or arr.shape != (n,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be {n} finite number(s), got {value!r}")
     return arr
@@ -81,8 +85,12 @@ class UprightTask(base.Task):
     ``velocity`` (v = dq/dt, (nq,)); concatenated, exactly ``benchmark_task.observe(q, v)``.
     Action: u (nu,), N or N m, limited to |u_i| <= u_max_i (beyond it, clipped). Reward in [0, 1]:
     the product of uprightness (1 within ANGLE_TOL of upright per link, 0 hanging), centring
-    (translational coordinates; 1/2 at the margin), stillness (1 at rest, 1/2 fast) and small
-    control (4/5 at |u| = u_max), each a `dm_control.utils.rewards.tolerance`.
+    (translational coordinates: 1 within OFFSET_TOL, 0.55 at the margin, 1/2 far), stillness (1 at
+    rest, 0.55 at SPEED_TOL + SPEED_MARGIN, 1/2 fast) and small control (1 at u = 0, 4/5 at
+    |u| = u_max), each built on `dm_control.utils.rewards.tolerance`: 1 upright at rest, 0 hanging.
+
+    Options: u_max (a number or one per actuator, > 0), init_noise (>= 0), q0 and v0 (nq,) the
+    unperturbed start (default q_start, at rest), random (None, an int seed or a RandomState).
     """
 
     system: ClassVar[str]
@@ -100,11 +108,20 @@ class UprightTask(base.Task):
 
     def __init__(self, *, u_max=None, init_noise: float = INIT_NOISE, q0=None, v0=None,
                  random=None):
+        if not (random is None or isinstance(random, np.random.RandomState) or (
+                isinstance(random, (int, np.integer)) and not isinstance(random, bool)
+                and random >= 0)):
+            raise ValueError(f"random must be None, an int seed >= 0 or a np.random.RandomState, "
+                             f"got {random!r}")
         super().__init__(random=random)
+        self.time_limit: float | None = None        # set by `environment`
+        self.n_steps: int | None = None
         self.sys = systems.load(self.system)
         self.learning_task = tasks.get(self.benchmark_task)
         nq, nu = self.sys.nq, self.sys.nu
         u_max = self.u_max_default if u_max is None else u_max
+        if isinstance(u_max, np.ndarray):
+            u_max = u_max.tolist()
         if isinstance(u_max, Real) and not isinstance(u_max, bool):
             u_max = (u_max,) * nu
         if isinstance(u_max, (str, bytes)) or not hasattr(u_max, "__len__") or len(u_max) != nu:
