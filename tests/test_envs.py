@@ -348,8 +348,18 @@ def test_gymnasium_ids_pass_check_env(domain, task):
         np.testing.assert_array_equal(
             _x(obs), env.unwrapped.task.learning_task.observe(*env.unwrapped.physics.state_qv()))
         assert env.action_space.shape == env.unwrapped.action_spec().shape
+        assert env.unwrapped.metadata["render_fps"] == pytest.approx(
+            1 / env.unwrapped.task.learning_task.dt)
     finally:
         env.close()
+    flat = gymnasium.wrappers.FlattenObservation(gymnasium.make(env_id))
+    try:
+        obs, _ = flat.reset(seed=6)
+        u = flat.unwrapped
+        assert flat.observation_space.shape == (u.task.learning_task.obs_dim,)
+        np.testing.assert_array_equal(obs, u.task.learning_task.observe(*u.physics.state_qv()))
+    finally:
+        flat.close()
 
 
 def test_gymnasium_options_and_termination():

@@ -6,7 +6,8 @@ the project's own MJCF, with a `dm_control.suite.base.Task`), and as gymnasium i
     >>> ts = env.reset(); ts = env.step([1.0])
     >>> envs.ALL_TASKS[0]
     ('pendulum', 'swingup')
-    >>> import gymnasium; genv = gymnasium.make("symoden_bench/cartpole-swingup-v0")
+    >>> import gymnasium; genv = gymnasium.make("symoden_bench/cartpole-swingup-v0", u_max=5.0)
+    >>> flat = gymnasium.wrappers.FlattenObservation(genv)   # x = task.observe(q, v), a Box
 
 Domains are the systems' names; tasks are ``swingup`` (pendulum, cartpole, acrobot: from hanging)
 and ``upright`` (cartpole-fa, acrobot-fa). Every environment steps at its learning task's dt
@@ -71,10 +72,14 @@ def gym_id(domain: str, task: str) -> str:
 
 def make_gym(domain: str, task: str, render_mode: str | None = None,
              render_kwargs: dict | None = None, **kwargs):
-    """The gymnasium environment (shimmy's ``DmControlCompatibilityV0``) of `load`'s."""
+    """The gymnasium environment (shimmy's ``DmControlCompatibilityV0``) of `load`'s; its
+    ``metadata["render_fps"]`` is 1 / dt, one frame per control step."""
     from shimmy.dm_control_compatibility import DmControlCompatibilityV0
-    return DmControlCompatibilityV0(load(domain, task, **kwargs), render_mode=render_mode,
-                                    render_kwargs=render_kwargs)
+    env = DmControlCompatibilityV0(load(domain, task, **kwargs), render_mode=render_mode,
+                                   render_kwargs=render_kwargs)
+    # shimmy 2.0.1 writes control_timestep * 1000 (ms, not frames per s) into its class's metadata
+    env.metadata = {**env.metadata, "render_fps": 1.0 / env.dt}
+    return env
 
 
 def register_gymnasium() -> tuple[str, ...]:
