@@ -1,6 +1,7 @@
 """The paper's own numbers, for the report to set ours beside (Zhong, Dey, Chakraborty, ICLR 2020,
-appendix "Test errors of the tasks", the time-horizon ablation and the training-set-size figure,
-as ../shared/REFERENCE.md transcribes them). Errors are per-trajectory squared errors, mean and
+appendix "Test errors of the tasks", its appendices C (HNN) and D (time horizon), and the
+training-set-size figure, whose values come from the arrays behind it in the authors' public
+code; docs/paper.md tells where each is used). Errors are per-trajectory squared errors, mean and
 std over trajectories, in the paper's units (ours are the same definition)."""
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ def table_entry(paper_task: int, family: str, split: str):
     """(mean, std) of the headline table, or None where the paper has no number."""
     return TABLE.get(paper_task, {}).get(family, {}).get(split)
 
-# Appendix D, HNN ablation (task 1 unforced, 25 trajectories x 45 steps, prediction over 90):
+# Appendix C, HNN ablation (task 1 unforced, 25 trajectories x 45 steps, prediction over 90):
 # HNN_ABLATION[data][family] = (train error, prediction error)
 HNN_ABLATION = {
     "annulus": {"unstructured": (56.59, 440.78), "hnn": (290.67, 564.16)},

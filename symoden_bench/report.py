@@ -258,7 +258,7 @@ def tau_table(groups: list[dict]) -> list[dict]:
 
 
 def hnn_table(groups: list[dict], records: list[dict] = ()) -> list[dict]:
-    """Appendix D: train and prediction error per family on annulus and rectangle data, beside
+    """Appendix C (HNN): train and prediction error per family on annulus and rectangle data, beside
     the paper's (only where the store has runs of those tasks): per data set and split
     ``{data}_{split}`` (ours, or the runs' status), ``..._mean``, ``..._paper``, ``..._ratio``."""
     rows = []
@@ -546,7 +546,7 @@ def write(store, out_dir=None) -> Path:
     if taus:
         sections += [("h2", "Time horizon (task 2, SymODEN)"), ("table", tau_table_cells(taus))]
     if hnns:
-        sections += [("h2", "HNN ablation (appendix D: unforced pendulum, 45 points, prediction "
+        sections += [("h2", "HNN ablation (appendix C: unforced pendulum, 45 points, prediction "
                             "over 90)"), ("table", hnn_table_cells(hnns))]
     if controls:
         sections += [("h2", "Control from learned models (in the MuJoCo loop)"),

@@ -127,7 +127,8 @@ _TASKS = (
          description="fully-actuated cartpole (cart force, hinge torque), on R^1 x S^1"),
     Task("acrobot-fa", 6, "acrobot-fa", "embed", 0.05, _BOX_ACROBOT, _BOX_ACROBOT, _PAIRS,
          description="fully-actuated acrobot (elbow, shoulder torques), on T^2"),
-    # Appendix D, HNN against unstructured SymODEN: unforced pendulum, (q, p) observed, 45 points
+    # Appendix C (the descriptions say "D": they are part of the datasets' cache keys), HNN
+    # against unstructured SymODEN: unforced pendulum, (q, p) observed, 45 points
     # per training trajectory, predictions over 90; initial states in HNN's annulus (radius 1.3 to
     # 2.3, as Greydanus et al.'s pendulum: no trajectory passes the inverted position) or in
     # task 1's rectangle

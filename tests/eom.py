@@ -1,5 +1,5 @@
 """Independent equations of motion for the tests, written from their sources and not from
-symoden_bench: the pendulum's q'' = -15 sin q + 3 u (REFERENCE.md), gymnasium's ``CartPoleEnv``
+symoden_bench: the pendulum's q'' = -15 sin q + 3 u (the authors' public gym environment), gymnasium's ``CartPoleEnv``
 (Barto-Sutton) and ``AcrobotEnv._dsdt`` ("book") formulas with the paper's constants. Where the
 fully-actuated variants add a torque, it enters through the same Lagrangian (derivation in each
 function). State s = (q, v), shape (B, 2 nq); u (B, nu); returns ds/dt."""

@@ -170,7 +170,7 @@ def test_cli_data_generates_then_reuses(tmp_path, capsys):
 
 
 def test_hnn_ablation_tasks():
-    """Appendix D's variants: unforced, 45 points (prediction 90), initial (q, p) in HNN's annulus
+    """Appendix C's variants: unforced, 45 points (prediction 90), initial (q, p) in HNN's annulus
     (radius 1.3 to 2.3) or in task 1's rectangle; not among the six benchmark tasks."""
     annulus, rectangle = tasks.get("pendulum-qp-annulus"), tasks.get("pendulum-qp-rectangle")
     assert "pendulum-qp-annulus" not in tasks.names()

@@ -13,7 +13,7 @@ from symoden_bench.field import Geometry
 from symoden_bench.nn import MLP, PositiveDefinite, set_compute_dtype
 from symoden_bench.solvers import odeint
 
-# REFERENCE.md, appendix A: parameters in millions, by paper task and family
+# The paper's appendix A: parameters in millions, by paper task and family
 PAPER_PARAMS = {
     1: {"naive": 0.36, "unstructured": 0.20, "symoden": 0.13},
     2: {"naive": 0.65, "geometric": 0.46, "unstructured": 0.39, "symoden": 0.14},

@@ -34,7 +34,7 @@ def test_presets_load_and_expand():
     assert len({r.id for r in paper}) == 45
     tau = sweep.load("tau").runs()
     assert [r.config.tau for r in tau] == [1, 2, 3, 4, 5]
-    # appendix D: 25 trajectories of 45 points, tau = 1 (the finite difference's counterpart)
+    # appendix C: 25 trajectories of 45 points, tau = 1 (the finite difference's counterpart)
     ablation = sweep.load("hnn").runs()
     assert len(ablation) == 4
     assert all(r.config.n_train == 25 and r.config.tau == 1 for r in ablation)

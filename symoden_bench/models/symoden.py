@@ -13,7 +13,7 @@ from symoden_bench.field import Geometry, PhaseSpaceField, linearize
 from symoden_bench.nn import Linearized
 from symoden_bench.nn import MLP, PositiveDefinite
 
-# Hidden widths of appendix A (REFERENCE.md), by paper task; 5 and 6 take those of 3 and 4.
+# Hidden widths of the paper's appendix A (docs/paper.md), by paper task; 5 and 6 take those of 3 and 4.
 _L = {1: (300, 300), 2: (300, 300), 3: (400, 400, 400), 4: (400, 400, 400)}
 _G = {1: (200, 200), 2: (200, 200), 3: (300, 300), 4: (300, 300)}
 _V = {1: (50, 50), 2: (50, 50), 3: (300, 300), 4: (300, 300)}
