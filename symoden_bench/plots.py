@@ -15,10 +15,7 @@ from symoden_bench._io import atomic_path
 def evaluation_figure(m: dict, path, title: str = "") -> Path:
     """Write the figure of metrics ``m`` (as `symoden_bench.metrics.evaluate` returns) to
     ``path`` atomically; returns the path."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     grid = m.get("learned", {}).get("grid")
     ncols = 2 + (3 if grid else 0)
     fig, axes = plt.subplots(1, ncols, figsize=(3.6 * ncols, 3.2), constrained_layout=True)
@@ -59,9 +56,7 @@ def control_figure(run, names, u_names, path, title: str = "", angular=()) -> Pa
     ``angular``: per coordinate, whether it is an angle, whose target line is then drawn at the
     turn (q* + 2 pi k) nearest the run's final value (a link that settles one turn round is
     on target)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     nq, nu = run.q.shape[1], run.u.shape[1]
     target = nearest_turn(run.q_target, run.q[-1], angular)

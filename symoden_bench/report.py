@@ -29,8 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from symoden_bench import paper, plots, runner, tasks
-
-SPLITS = ("train", "test", "prediction")
+from symoden_bench.data import SPLITS
 _FAMILY_ORDER = ("naive", "geometric", "unstructured", "symoden", "hnn")
 
 
@@ -282,38 +281,27 @@ def hnn_table(groups: list[dict], records: list[dict] = ()) -> list[dict]:
     return rows
 
 
-def compact_table(head: list[dict]) -> str:
+def compact_table(head: list[dict], cells=()) -> str:
     """The README's table (Markdown): per task and family, test and prediction error, ours
-    beside the paper's; the lowest of each task and split in bold."""
+    beside the paper's; the lowest of each task and split in bold. ``cells``: (task, family)
+    pairs to list even without a run in ``head`` (shown as *not run yet*)."""
     lines = ["| task | family | test | paper | prediction | paper |", "|---|---|---|---|---|---|"]
     cell = {(r["task"], r["family"], r["split"]): r for r in head}
-    for task, family in dict.fromkeys((r["task"], r["family"]) for r in head):
+    pairs = dict.fromkeys([*((r["task"], r["family"]) for r in head), *cells])
+    order = {k: _group_order({"task": k[0], "family": k[1], "n_train": 0, "tau": 0, "epochs": 0})
+             for k in pairs}
+    for task, family in sorted(pairs, key=order.get):
         out = [f"{tasks.get(task).paper_task} `{task}`", family]
         for s in ("test", "prediction"):
-            r = cell[(task, family, s)]
+            r = cell.get((task, family, s))
+            if r is None:
+                ref = paper.table_entry(tasks.get(task).paper_task, family, s)
+                out += ["*not run yet*", _fmt(ref[0] if ref else None)]
+                continue
             ours = r["cell"] if r["status"] == "finished" else f"*{r['status']}*"
             out += [f"**{ours}**" if r["best"] else ours, _fmt(r["paper_mean"])]
         lines.append("| " + " | ".join(out) + " |")
     return "\n".join(lines)
-
-
-def control_results(store: Path, records: list[dict]) -> list[dict]:
-    """The closed-loop control results (``control-SCENARIO.json``, written by ``symoden-bench
-    control --run`` or a preset's [control]), their plots and videos (``*.mp4``, ``*.gif``)
-    found in the store's run folders."""
-    out = []
-    for r in records:
-        d = store / "runs" / r["id"]
-        for f in sorted(d.glob("control-*.json")):
-            res = _read(f) or {}
-            scenario = f.stem[len("control-"):]
-            videos = sorted(p for p in d.iterdir()
-                            if p.suffix in (".mp4", ".gif") and p.stem == scenario)
-            plot = d / f"control-{scenario}.png"
-            out.append({"run": r["id"], "scenario": scenario, **res,
-                        "videos": [str(v.relative_to(store)) for v in videos],
-                        "plot": str(plot.relative_to(store)) if plot.exists() else None})
-    return out
 
 
 def _table_md(headers, rows, marks=None) -> str:

@@ -61,5 +61,6 @@ def test_the_report_rebuilds_from_the_store_with_the_same_tables(name, tmp_path)
 
 def test_the_readme_shows_the_paper_stores_headline_table():
     records = report.collect(RESULTS / "paper")
-    table = report.compact_table(report.headline(report.aggregate(records), records))
+    cells = [(s.config.task, s.config.model) for s in _preset("paper").runs()]
+    table = report.compact_table(report.headline(report.aggregate(records), records), cells)
     assert table in (ROOT / "README.md").read_text()
