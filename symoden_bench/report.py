@@ -9,8 +9,9 @@ dependency. Writes ``report.md``, a self-contained ``report.html`` (figures inli
 A cell of the tables is ours (the mean over seeds of each seed's mean per-trajectory error,
 "+-" the std over seeds where there are several), the paper's mean, and their ratio, each in a
 column of its own; the lowest error of each row is marked. A cell without a finished run says
-why: ``failed``, ``diverged``, ``unfinished`` (running or interrupted), ``damaged`` (a file of
-the run unreadable) or ``missing`` (a run its sweeps list that has no folder).
+why: ``failed``, ``diverged``, ``mismatched`` (its spec.json is not the run its folder names),
+``damaged`` (a file of the run unreadable), ``unfinished`` (running or interrupted) or
+``missing`` (a run its sweeps list that has no folder).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from symoden_bench import paper, plots, runner, tasks
+from symoden_bench import store as store_
 from symoden_bench.data import SPLITS
 _FAMILY_ORDER = ("naive", "geometric", "unstructured", "symoden", "hnn")
 
@@ -64,6 +66,10 @@ def collect(store) -> list[dict]:
         meta = _read(d / "config.json") or {}
         rec.update(updates=meta.get("updates"), n_params=meta.get("n_params"),
                    device=meta.get("device"), threads=meta.get("threads"))
+        if cfg and not external and store_.run_id_of(spec) != d.name:
+            rec.update(status="mismatched", reason=f"spec.json is run {store_.run_id_of(spec)}")
+            print(f"warning: {d / 'spec.json'}: its run's id is {store_.run_id_of(spec)}, not "
+                  f"the folder's name; the run is reported as mismatched", file=sys.stderr)
         m = _read(d / "metrics.json") if rec["status"] == "finished" else None
         if rec["status"] == "finished" and spec.get(
                 "evaluate", True) and not _complete_metrics(m):
@@ -165,7 +171,7 @@ def _fmt_ratio(r) -> str:
     return f"{r:.2g}x" if r < 10 else f"{r:.0f}x"
 
 
-_STATUS_RANK = ("failed", "diverged", "damaged", "unfinished", "missing")
+_STATUS_RANK = ("failed", "diverged", "mismatched", "damaged", "unfinished", "missing")
 
 
 def _unscored(records, keep) -> dict:
@@ -302,6 +308,25 @@ def compact_table(head: list[dict], cells=()) -> str:
             out += [f"**{ours}**" if r["best"] else ours, _fmt(r["paper_mean"])]
         lines.append("| " + " | ".join(out) + " |")
     return "\n".join(lines)
+
+
+def control_results(store: Path, records: list[dict]) -> list[dict]:
+    """The closed-loop control results (``control-SCENARIO.json``, written by ``symoden-bench
+    control --run`` or a preset's [control]), their plots and videos (``*.mp4``, ``*.gif``)
+    found in the store's run folders."""
+    out = []
+    for r in records:
+        d = store / "runs" / r["id"]
+        for f in sorted(d.glob("control-*.json")):
+            res = _read(f) or {}
+            scenario = f.stem[len("control-"):]
+            videos = sorted(p for p in d.iterdir()
+                            if p.suffix in (".mp4", ".gif") and p.stem == scenario)
+            plot = d / f"control-{scenario}.png"
+            out.append({"run": r["id"], "scenario": scenario, **res,
+                        "videos": [str(v.relative_to(store)) for v in videos],
+                        "plot": str(plot.relative_to(store)) if plot.exists() else None})
+    return out
 
 
 def _table_md(headers, rows, marks=None) -> str:

@@ -13,9 +13,13 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from symoden_bench.sweep import Preset
+from symoden_bench.sweep import Preset, RunSpec
 
 TERMINAL = ("finished", "diverged")
+
+
+class StoreError(ValueError):
+    """A results folder this version cannot use (another format, another preset, not a store)."""
 
 
 @dataclass
@@ -43,6 +47,33 @@ def _json(path: Path):
         return json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
+
+
+def run_id_of(spec) -> str | None:
+    """The id a run folder's ``spec.json`` content hashes to, or None if it is not a run spec."""
+    try:
+        return RunSpec.from_dict(spec).id
+    except (TypeError, KeyError, AttributeError):
+        return None
+
+
+def refuse_mixing(out, preset: Preset) -> None:
+    """Raise `StoreError` if the store ``out`` holds sweeps of a preset of another name, or a run
+    folder whose ``spec.json`` is not the run its name says (a hash mismatch): nothing is mixed
+    silently."""
+    out = Path(out)
+    info = _json(out / "store.json") or {}
+    others = sorted({s.get("preset") for s in info.get("sweeps", [])} - {preset.name, None})
+    if others:
+        raise StoreError(f"{out} holds runs of preset {', '.join(map(repr, others))}, not "
+                         f"{preset.name!r}; use another --out for this preset")
+    runs = out / "runs"
+    for d in sorted(runs.iterdir()) if runs.is_dir() else ():
+        spec = _json(d / "spec.json")
+        if d.is_dir() and spec is not None and run_id_of(spec) not in (d.name, None) \
+                and "external" not in spec:
+            raise StoreError(f"{d / 'spec.json'}: its run's id is {run_id_of(spec)}, not the "
+                             f"folder's name; move the folder out of {runs} or restore its spec")
 
 
 def check(out, preset: Preset) -> Check:

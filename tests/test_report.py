@@ -25,8 +25,8 @@ def store(tmp_path_factory):
     sizes = sweep.load("smoke", ['sweep.tasks=["pendulum-embed"]', 'sweep.models=["symoden"]',
                                  "sweep.n_train=[4, 8]"])
     runner.run_sweep(sizes, out, workers=2, threads=1, progress=False)
-    hnn = sweep.load("hnn", ["train.epochs=2", "sweep.n_train=[4]", "arch.unstructured.H=[16, 16]",
-                             "arch.unstructured.g=[16, 16]", "arch.hnn.hidden=[16, 16]"])
+    hnn = sweep.load("smoke", ['sweep.tasks=["pendulum-qp-annulus", "pendulum-qp-rectangle"]',
+                               'sweep.models=["unstructured", "hnn"]', "sweep.tau=[1]"])
     runner.run_sweep(hnn, out, workers=2, threads=1, progress=False)
     (out / "runs" / "pendulum-embed.naive.half-written").mkdir()     # as an interrupted run
     return out
@@ -82,8 +82,8 @@ def test_html_is_self_contained(store):
 
 
 def test_cells_without_a_finished_run_say_why_and_the_rest_is_written(store, tmp_path, capsys):
-    """A failed run, a run whose folder is gone and a finished run whose metrics.json was cut
-    short each mark their cell; the other cells keep their numbers; results.json stays strict
+    """A failed run, a run whose folder is gone, a finished run whose metrics.json was cut short
+    and one whose spec.json was edited each mark their cell; the other cells keep their numbers; results.json stays strict
     JSON with a non-finite number in a run's metrics."""
     s = tmp_path / "s"
     shutil.copytree(store, s)
@@ -92,6 +92,10 @@ def test_cells_without_a_finished_run_say_why_and_the_rest_is_written(store, tmp
     failed, gone, cut = (runs[k] for k in ("naive@pendulum-qp", "symoden@pendulum-qp",
                                           "naive@pendulum-embed"))
     (failed / "result.json").write_text(json.dumps({"status": "failed", "reason": "boom"}))
+    edited = runs["hnn@pendulum-qp"] / "spec.json"            # no longer the run its name says
+    spec = json.loads(edited.read_text())
+    spec["config"]["epochs"] += 1
+    edited.write_text(json.dumps(spec))
     shutil.rmtree(gone)
     text = (cut / "metrics.json").read_text()
     (cut / "metrics.json").write_text(text[: len(text) // 2])
@@ -102,15 +106,17 @@ def test_cells_without_a_finished_run_say_why_and_the_rest_is_written(store, tmp
     assert after != before
     m.write_text(after)
     out = report.write(s)
-    assert "metrics.json: missing or unreadable" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "metrics.json: missing or unreadable" in err and "not the folder's name" in err
     table = {(c["task"], c["family"], c["split"]): c for c in
              json.loads((out / "results.json").read_text(), parse_constant=_no_constants)["table"]}
     assert table[("pendulum-qp", "naive", "test")]["status"] == "failed"
     assert table[("pendulum-qp", "symoden", "test")]["status"] == "missing"
     assert table[("pendulum-embed", "naive", "test")]["status"] == "damaged"
+    assert table[("pendulum-qp", "hnn", "test")]["status"] == "mismatched"
     assert table[("pendulum-embed", "symoden", "test")]["mean"] > 0       # the rest: scored
     md = (out / "report.md").read_text()
-    for status in ("failed", "missing", "damaged"):
+    for status in ("failed", "missing", "damaged", "mismatched"):
         assert f"| {status} |" in md.split("## The appendix table")[1].split("## ")[0]
 
 
