@@ -14,8 +14,9 @@ python-control is imported as ``import control as ct`` (absolute), apart from th
 from symoden_bench.controllers.episode import HOLD_S, SPEED_TOL, TILT_TOL, Episodes, run_episodes
 from symoden_bench.controllers.model import (DOMAIN_TASK, ControlModel, Linearization, ModelLacks,
                                              TaskMismatch)
+from symoden_bench.controllers.mpc import MPPI
 from symoden_bench.controllers.swingup import LQR, EnergyPump, SwingUpLQR
 
 __all__ = ["ControlModel", "Linearization", "ModelLacks", "TaskMismatch", "DOMAIN_TASK", "LQR",
-           "EnergyPump", "SwingUpLQR", "Episodes", "run_episodes", "TILT_TOL", "SPEED_TOL",
+           "EnergyPump", "SwingUpLQR", "MPPI", "Episodes", "run_episodes", "TILT_TOL", "SPEED_TOL",
            "HOLD_S"]

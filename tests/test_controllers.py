@@ -1,0 +1,159 @@
+"""Swing-up controllers (symoden_bench.controllers) on the true model in symoden_bench.envs: the
+LQR from autograd Jacobians against a hand-derived linearization, the energy swing-up with its
+LQR catch, MPPI, refusals, and the episode runner's failures."""
+
+from __future__ import annotations
+
+import control as ct
+import numpy as np
+import pytest
+import torch
+
+from symoden_bench import models, tasks
+from symoden_bench.controllers import (HOLD_S, LQR, TILT_TOL, ControlModel, ModelLacks, MPPI,
+                                       SwingUpLQR, TaskMismatch, run_episodes)
+from symoden_bench.controllers.swingup import LQR_WEIGHTS
+from symoden_bench.field import Geometry
+
+SEEDS = range(5)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+class _Fn(torch.nn.Module):
+    def __init__(self, fn):
+        super().__init__()
+        self.fn = fn
+
+    def forward(self, y):
+        return self.fn(y)
+
+
+def _true_symoden(task):
+    """A SymODEN whose M^-1, V and g are the true ones: a 'learned' model equal to the truth."""
+    s, G = task.sys, Geometry.of(task)
+    return models.SymODEN(G, M_inv_fn=_Fn(lambda y: s.inverse_mass_matrix(G.q_of(y))),
+                          V_fn=_Fn(lambda y: s.potential(G.q_of(y))),
+                          g_fn=_Fn(lambda y: s.input_matrix(G.q_of(y)).reshape(len(y), -1)))
+
+
+def _hand_linearization(domain):
+    """A, B about upright, derived by hand from the systems' docstrings' equations."""
+    s = tasks.get({"pendulum": "pendulum-embed", "cartpole": "cartpole"}[domain]).sys
+    if domain == "pendulum":
+        # J q'' = -m g l_c sin q + u, sin(pi + d) = -d: q'' = (m g l_c / J) d + u / J
+        J = s.I_c + s.m * s.l_c ** 2
+        return np.array([[0, 1], [s.m * s.gravity * s.l_c / J, 0]]), np.array([[0], [1 / J]])
+    # M0 (x'', phi'') = (u, m_p g l phi) about phi = 0, M0 = [[m_c + m_p, m_p l], [m_p l, J]]
+    J = s.I_c + s.m_p * s.l ** 2
+    M0 = np.array([[s.m_c + s.m_p, s.m_p * s.l], [s.m_p * s.l, J]])
+    Minv = np.linalg.inv(M0)
+    A = np.zeros((4, 4))
+    A[:2, 2:] = np.eye(2)
+    A[2:, :2] = Minv @ np.array([[0, 0], [0, s.m_p * s.gravity * s.l]])
+    B = np.zeros((4, 1))
+    B[2:, 0] = Minv[:, 0]
+    return A, B
+
+
+@pytest.mark.parametrize("domain", ["pendulum", "cartpole"])
+@pytest.mark.parametrize("source", ["truth", "symoden-with-true-functions"])
+def test_lqr_from_autograd_jacobians_is_the_analytic_lqr(domain, source):
+    cm = (ControlModel.truth(domain) if source == "truth" else
+          ControlModel.learned(_true_symoden(tasks.get(ControlModel.truth(domain).task.name)),
+                               domain))
+    lqr = LQR(cm, u_max=10.0)
+    A, B = _hand_linearization(domain)
+    np.testing.assert_allclose(lqr.lin.A, A, atol=1e-8)
+    np.testing.assert_allclose(lqr.lin.B, B, atol=1e-8)
+    assert np.abs(lqr.lin.u_eq).max() < 1e-8 and lqr.lin.residual < 1e-8
+    Q, R = (np.diag(w) for w in LQR_WEIGHTS[domain])
+    K, _, _ = ct.lqr(A, B, Q, R)
+    np.testing.assert_allclose(lqr.K, K, atol=1e-8, rtol=1e-8)
+    # the closed loop of the linearization is stable, and upright itself is not
+    assert np.linalg.eigvals(A - B @ K).real.max() < 0
+    assert np.linalg.eigvals(A).real.max() > 0
+
+
+def _assert_swung_up(res, u_max):
+    assert res.success.all(), res.failure
+    assert np.all(res.peak_abs_u <= u_max + 1e-12)
+    # held: the last HOLD_S of the episode are upright too (the catch does not let go)
+    assert np.all(np.isfinite(res.time_to_target_s))
+    assert np.all(res.time_to_target_s + HOLD_S <= res.x.shape[1] * res.dt)
+
+
+def test_pendulum_swingup_lqr_pumps_at_u2():
+    cm = ControlModel.truth("pendulum")
+    res = run_episodes(SwingUpLQR(cm, u_max=2.0), "pendulum", seeds=SEEDS, u_max=2.0)
+    _assert_swung_up(res, 2.0)
+    # |u| <= 2 is below the largest gravity torque (5 N m): it must pump, saturated, for seconds
+    assert np.all(res.peak_abs_u == 2.0) and np.all(res.time_to_target_s > 2.0)
+    cos_q = res.x[:, -1, 0]
+    assert np.all(cos_q < np.cos(np.pi - TILT_TOL))
+    # the LQR alone, from hanging at the same limit, cannot
+    alone = run_episodes(LQR(cm, u_max=2.0), "pendulum", seeds=SEEDS[:2], u_max=2.0)
+    assert not alone.success.any()
+
+
+def test_cartpole_swingup_lqr_within_the_rail():
+    cm = ControlModel.truth("cartpole")
+    res = run_episodes(SwingUpLQR(cm, u_max=10.0), "cartpole", seeds=SEEDS, u_max=10.0)
+    _assert_swung_up(res, 10.0)
+    assert np.abs(res.x[:, :, 0]).max() <= 2.4                  # the rail's range, all the way
+    assert np.abs(res.x[:, -1, 0]).max() < 0.05                 # and back to the centre
+
+
+def test_pendulum_mppi_swings_up_at_u2():
+    cm = ControlModel.truth("pendulum")
+    res = run_episodes(MPPI(cm, u_max=2.0), "pendulum", seeds=range(4), u_max=2.0)
+    _assert_swung_up(res, 2.0)
+
+
+def test_a_family_lacking_what_a_controller_needs_is_refused_before_any_step():
+    naive = models.build("naive", tasks.get("pendulum-embed"), hidden=(16,))
+    cm = ControlModel.learned(naive, "pendulum")
+    with pytest.raises(ModelLacks, match="naive") as e:
+        SwingUpLQR(cm, u_max=2.0)
+    assert "\n" not in str(e.value)
+    MPPI(cm, u_max=2.0)                           # MPC needs only the field: accepted
+    LQR(cm, u_max=2.0)
+    with pytest.raises(TaskMismatch):             # a model of another task
+        ControlModel.learned(models.build("naive", tasks.get("cartpole"), hidden=(16,)),
+                             "pendulum")
+
+
+class _Broken:
+    """The true pendulum's swing-up, except that episode 1 gets NaN from t = 0.5 s, and episode
+    2 a u beyond the limit from t = 1 s."""
+
+    def __init__(self):
+        self.inner = SwingUpLQR(ControlModel.truth("pendulum"), u_max=2.0)
+        self.k = 0
+
+    def reset(self, n):
+        self.inner.reset(n)
+        self.k = 0
+
+    def __call__(self, x):
+        u = self.inner(x)
+        if self.k >= 10:
+            u[1] = np.nan
+        if self.k >= 20:
+            u[2] = 3.0
+        self.k += 1
+        return u
+
+
+def test_nan_or_overlimit_u_is_a_failed_episode_and_the_others_go_on():
+    res = run_episodes(_Broken(), "pendulum", seeds=range(3), u_max=2.0)
+    assert list(res.success) == [True, False, False]
+    assert "non-finite" in res.failure[1] and "beyond u_max" in res.failure[2]
+    assert np.isnan(res.x[1, 11:]).all() and np.isfinite(res.x[1, :11]).all()
+    assert res.peak_abs_u[2] <= 2.0
