@@ -164,10 +164,14 @@ class EnergyPump:
         Et = E - self.E_up
         Mbar, hbar = 1.0 / b[:, 1, 0], -a0[:, 1] / b[:, 1, 0]   # u = Mbar q2'' + hbar
         q2, q2dot = wrap(q[:, 1].numpy()), v[:, 1].numpy()
-        den = g["k_d"] + g["k_E"] * Et * Mbar
-        den = np.where(np.abs(den) < 1e-3, 1e-3, den)
-        a2 = -(q2dot + g["k_p"] * q2 + g["k_E"] * Et * hbar) / den
-        return (Mbar * a2 + hbar)[:, None]
+        if g.get("law", "posture") == "lyapunov":
+            den = g["k_d"] + g["k_E"] * Et * Mbar
+            den = np.where(np.abs(den) < 1e-3, 1e-3, den)
+            a2 = -(q2dot + g["k_p"] * q2 + g["k_E"] * Et * hbar) / den
+            return (Mbar * a2 + hbar)[:, None]
+        # PFL posture loop on the elbow plus the energy pump -k_E Et q2dot (Edot = q2dot u)
+        a2 = -g["k_p"] * q2 - g["k_d"] * q2dot
+        return (Mbar * a2 + hbar - g["k_E"] * Et * q2dot)[:, None]
 
     def reset(self, n: int) -> None:
         pass
