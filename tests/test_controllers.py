@@ -110,6 +110,24 @@ def test_cartpole_swingup_lqr_within_the_rail():
     assert np.abs(res.x[:, -1, 0]).max() < 0.05                 # and back to the centre
 
 
+def test_acrobot_swingup_lqr():
+    cm = ControlModel.truth("acrobot")
+    res = run_episodes(SwingUpLQR(cm, u_max=10.0), "acrobot", seeds=SEEDS[:3], u_max=10.0)
+    _assert_swung_up(res, 10.0)
+
+
+def test_swingup_through_a_learned_models_interface_with_the_true_functions():
+    # the learned path (H from the model, the field's control gain, Jacobians through the
+    # observation) with a perfect model does what the truth does
+    cm = ControlModel.learned(_true_symoden(tasks.get("pendulum-embed")), "pendulum")
+    assert cm.capabilities == {"field", "energy"}
+    res = run_episodes(SwingUpLQR(cm, u_max=2.0), "pendulum", seeds=SEEDS[:2], u_max=2.0)
+    _assert_swung_up(res, 2.0)
+    truth = run_episodes(SwingUpLQR(ControlModel.truth("pendulum"), u_max=2.0), "pendulum",
+                         seeds=SEEDS[:2], u_max=2.0)
+    np.testing.assert_allclose(res.u, truth.u, atol=1e-6)
+
+
 def test_pendulum_mppi_swings_up_at_u2():
     cm = ControlModel.truth("pendulum")
     res = run_episodes(MPPI(cm, u_max=2.0), "pendulum", seeds=range(4), u_max=2.0)

@@ -35,14 +35,14 @@ LQR_WEIGHTS = {
     # (Q diagonal over (dq, v), R diagonal over u); see `LQR`
     "pendulum": ((10.0, 1.0), (1.0,)),
     "cartpole": ((10.0, 50.0, 1.0, 1.0), (0.1,)),
-    "acrobot": ((10.0, 10.0, 1.0, 1.0), (0.1,)),
+    "acrobot": ((10.0, 10.0, 1.0, 1.0), (1.0,)),
 }
 """Per domain (Q, R) of the LQR catch; errors in rad or m (and per s), u in N or N m."""
 
 PUMP_GAINS = {
     "pendulum": {"k_E": 10.0},
     "cartpole": {"k_E": 20.0, "a_max": 6.0, "k_x": 1.0, "k_v": 1.5},
-    "acrobot": {"k_E": 1.0, "k_p": 20.0, "k_d": 5.0},
+    "acrobot": {"k_E": 5.0, "k_p": 10.0, "k_d": 2.0},
 }
 """Per domain gains of the pumping laws (units: per J s, m/s^2, 1/s^2, 1/s as each law's)."""
 
