@@ -46,7 +46,7 @@ PUMP_GAINS = {
 }
 """Per domain gains of the pumping laws (units: per J s, m/s^2, 1/s^2, 1/s as each law's)."""
 
-CATCH = 1.0
+CATCH = 3.0
 """rho = CATCH * rho_lin: the catch region's level, in units of the unsaturated LQR's largest."""
 LEAVE = 4.0
 """Back to pumping once e^T S e > LEAVE * rho."""
