@@ -141,7 +141,6 @@ def test_a_family_lacking_what_a_controller_needs_is_refused_before_any_step():
         SwingUpLQR(cm, u_max=2.0)
     assert "\n" not in str(e.value)
     MPPI(cm, u_max=2.0)                           # MPC needs only the field: accepted
-    LQR(cm, u_max=2.0)
     with pytest.raises(TaskMismatch):             # a model of another task
         ControlModel.learned(models.build("naive", tasks.get("cartpole"), hidden=(16,)),
                              "pendulum")

@@ -194,7 +194,7 @@ class _Learned(ControlModel):
                                f"{task.name} (domain {domain}): a model of another task")
         exposes = set(getattr(type(model), "exposes", ()))
         caps = {"field"}
-        if "H" in exposes and hasattr(model, "hamiltonian") or {"V", "M_inv"} <= exposes:
+        if ("H" in exposes and hasattr(model, "hamiltonian")) or {"V", "M_inv"} <= exposes:
             caps.add("energy")
         super().__init__(domain, fam, frozenset(caps))
         self.model = copy.deepcopy(model).double().eval()

@@ -3,18 +3,22 @@
 Pumping laws (from the model's energy E and its field, never the true physics unless the model
 is the truth):
 
-- pendulum: u = sat_umax(k_E (E_up - E) dEdot/du): energy pumping, dEdot/du = qdot g for the
-  true pendulum, so u = k_E (E_up - E) qdot g, saturated.
+- pendulum: u = u_max tanh(k_E (E_up - E) (dEdot/du) / u_max), energy pumping saturated
+  smoothly at the limit; dEdot/du = dE/dv . d(dv/dt)/du (autograd), which is qdot g for the true
+  pendulum, so u ~ k_E (E_up - E) qdot g.
 - cartpole: Astrom & Furuta (2000), "Swinging up a pendulum by energy control", Automatica 36(2):
   the pole's own energy E_p = E(q, (0, phidot)) (the cart held still) is driven to its upright
   value by the cart's acceleration a = sat_amax(k_E (E_up - E_p) sign(dE_p_dot/da)), to which a
   centring term -k_x x - k_v xdot is added (the rail's range); the force realises a through the
   model's field (collocated partial feedback linearization).
 - acrobot: Spong (1995), "The swing up control problem for the acrobot", IEEE Control Systems
-  Magazine 15(1): partial feedback linearization of the elbow, q2'' = a2, with the
-  energy-and-posture Lyapunov function W = k_E Et^2 / 2 + k_p q2^2 / 2 + k_d q2dot^2 / 2
-  (Et = E - E_up), for which a2 = -(q2dot + k_p q2 + k_E Et hbar) / (k_d + k_E Et Mbar) gives
-  dW/dt = -q2dot^2 (u = Mbar a2 + hbar the PFL's torque, from the model's field).
+  Magazine 15(1): collocated partial feedback linearization of the elbow, u = Mbar a2 + hbar
+  (Mbar, hbar from the model's field: dv2/dt = a0_2 + b_2 u), with the posture loop
+  a2 = -k_p q2 - k_d q2dot, plus the energy pump -k_E (E - E_up) q2dot (for the true acrobot
+  dE/dt = q2dot u, so the pump raises E while E < E_up). ``law="lyapunov"`` instead takes the
+  paper's energy-and-posture Lyapunov function W = k_E Et^2 / 2 + k_p q2^2 / 2 + k_d q2dot^2 / 2,
+  a2 = -(q2dot + k_p q2 + k_E Et hbar) / (k_d + k_E Et Mbar), dW/dt = -q2dot^2 (measured: slower,
+  no swing-up in 20 s at the gains tried).
 
 The catch: LQR (python-control's `lqr`) on the model's linearization about upright
 (`ControlModel.linearize`), with the Lyapunov function e^T S e of its Riccati solution S. Switching
@@ -68,13 +72,9 @@ class LQR:
         cm.require(self.needs, "LQR")
         self.cm = cm
         Qd, Rd = LQR_WEIGHTS[cm.domain]
-        Q = np.diag(Qd) if Q is None else np.atleast_2d(np.asarray(Q, dtype=float))
-        R = np.diag(Rd) if R is None else np.atleast_2d(np.asarray(R, dtype=float))
-        Q = np.diag(Q[0]) if Q.shape[0] == 1 and Q.shape[1] > 1 else Q
-        R = np.diag(R[0]) if R.shape[0] == 1 and R.shape[1] > 1 else R
-        self.Q, self.R = Q, R
+        self.Q, self.R = _weight(Qd if Q is None else Q), _weight(Rd if R is None else R)
         self.lin = cm.linearize()
-        K, S, E = ct.lqr(self.lin.A, self.lin.B, Q, R)
+        K, S, E = ct.lqr(self.lin.A, self.lin.B, self.Q, self.R)
         self.K, self.S, self.poles = np.asarray(K), np.asarray(S), np.asarray(E)
         self.u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (cm.nu,)).copy()
         Sinv = np.linalg.inv(self.S)
@@ -103,6 +103,12 @@ class LQR:
     def __call__(self, x):
         """u (B, nu) at observations x (B, obs_dim)."""
         return self.control(*self.cm.to_qv(np.asarray(x, dtype=np.float64)))
+
+
+def _weight(w) -> np.ndarray:
+    """A weight matrix from a diagonal (1-d) or a matrix (2-d)."""
+    w = np.asarray(w, dtype=np.float64)
+    return np.diag(w) if w.ndim == 1 else w
 
 
 def _sign(a):
@@ -140,8 +146,9 @@ class EnergyPump:
     def _pendulum(self, q, v, a0, b):
         E, dE = self._energy_and_dv(q, v)
         rate = np.einsum("bi,bij->bj", dE, b)             # dEdot/du = dE/dv . d(dv/dt)/du
+        # saturated smoothly: u_max tanh(k_E (E_up - E) rate / u_max)
         return self.u_max * np.tanh(self.gains["k_E"] * (self.E_up - E)[:, None] * rate
-                                    / self.u_max) + 0 * a0[:, :1]
+                                    / self.u_max)
 
     def _cartpole(self, q, v, a0, b):
         g = self.gains
