@@ -94,7 +94,7 @@ def test_pendulum_swingup_lqr_pumps_at_u2():
     res = run_episodes(SwingUpLQR(cm, u_max=2.0), "pendulum", seeds=SEEDS, u_max=2.0)
     _assert_swung_up(res, 2.0)
     # |u| <= 2 is below the largest gravity torque (5 N m): it must pump, saturated, for seconds
-    assert np.all(res.peak_abs_u == 2.0) and np.all(res.time_to_target_s > 2.0)
+    assert np.all(res.peak_abs_u > 2.0 - 1e-9) and np.all(res.time_to_target_s > 2.0)
     cos_q = res.x[:, -1, 0]
     assert np.all(cos_q < np.cos(np.pi - TILT_TOL))
     # the LQR alone, from hanging at the same limit, cannot

@@ -31,10 +31,13 @@ SIZES = {
     # tuned once on the true model, then frozen for every family
     "pendulum": {"samples": 256, "horizon": 30, "replan": 1, "iterations": 1},
     "cartpole": {"samples": 256, "horizon": 60, "replan": 2, "iterations": 1},
-    "acrobot": {"samples": 256, "horizon": 40, "replan": 1, "iterations": 1},
+    "acrobot": {"samples": 512, "horizon": 40, "replan": 1, "iterations": 2},
 }
 """Per domain: samples per state, horizon (control steps of dt), replanning interval (steps),
-MPPI rounds per replan."""
+MPPI rounds per replan. Measured on the true model (seeds 100...): pendulum at u_max = 2, 20/20
+(horizon 1.5 s, about one small-swing period 2 pi / sqrt(15) = 1.6 s); cartpole, 9/10 (horizon
+1.2 s, replanning every 40 ms); acrobot, 6/6 with 512 samples and 2 rounds (at 256 samples and
+one round, 0/2: near upright, not held within the tolerance)."""
 
 NOISE = 0.5
 """Sampling standard deviation, as a fraction of u_max."""
