@@ -81,6 +81,29 @@ def test_lqr_from_autograd_jacobians_is_the_analytic_lqr(domain, source):
     assert np.linalg.eigvals(A).real.max() > 0
 
 
+def _uncontrollable_unstable_modes(A, B):
+    """Eigenvalues lam of A with Re lam >= -1e-9 where rank [A - lam I, B] < n (PBH): what no
+    gain can stabilize."""
+    n = len(A)
+    return [lam for lam in np.linalg.eigvals(A) if lam.real >= -1e-9 and
+            np.linalg.matrix_rank(np.hstack([A - lam * np.eye(n), B]), tol=1e-9) < n]
+
+
+def test_linearization_in_cos_sin_is_not_stabilizable_and_in_q_v_is():
+    cm = ControlModel.truth("pendulum")
+    q = torch.tensor([[np.pi]], dtype=torch.float64)
+    x0 = cm.observe(q, torch.zeros_like(q))[0]
+    A_x, B_x = (J.numpy() for J in torch.func.jacrev(
+        lambda x, u: cm.field_x(x[None], u[None])[0], argnums=(0, 1))(
+        x0, torch.zeros(1, dtype=torch.float64)))
+    # the circle's normal direction (d cos at sin = 0) has eigenvalue 0 and no input reaches it
+    assert len(_uncontrollable_unstable_modes(A_x, B_x)) == 1
+    with pytest.raises(Exception):
+        ct.lqr(A_x, B_x, np.eye(3), np.eye(1))
+    lin = cm.linearize()
+    assert _uncontrollable_unstable_modes(lin.A, lin.B) == []
+
+
 def _assert_swung_up(res, u_max):
     assert res.success.all(), res.failure
     assert np.all(res.peak_abs_u <= u_max + 1e-12)
