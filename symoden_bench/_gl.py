@@ -36,21 +36,50 @@ def loads(backend: str) -> bool:
 
 
 _too_late = False
+KNOWN = ("egl", "osmesa", "glx", "glfw")
+"""The values of ``MUJOCO_GL`` MuJoCo takes on Linux (besides its own words for on and off)."""
+_OFF = "_SYMODEN_BENCH_NO_GL"      # why GL was turned off, for this process and its children
 
 
 def choose() -> str:
-    """Set ``MUJOCO_GL`` (unless the user did) and return it."""
+    """Set ``MUJOCO_GL`` (unless the user did) and return it. A user's value that cannot work
+    (unknown to MuJoCo, or a backend whose library does not load) would make ``import mujoco``
+    fail, and with it every command: GL is then turned off (``MUJOCO_GL=disable``), with one
+    line on stderr; only rendering needs it, and it raises `RenderError` saying why."""
     global _too_late
-    if not os.environ.get("MUJOCO_GL"):
+    user = os.environ.get("MUJOCO_GL", "")
+    backend = user.lower().strip()
+    if not backend:
         # mujoco imported before us has already read the (unset) variable: its default (glfw)
         # needs a display, so off-screen rendering will fail; say so when it does
         _too_late = "mujoco" in sys.modules
         os.environ["MUJOCO_GL"] = next((b for b in ("egl", "osmesa") if loads(b)), "egl")
+    elif "mujoco" not in sys.modules and _OFF not in os.environ:
+        reason = None
+        if backend in _LIBS and not loads(backend):
+            reason = (f"MUJOCO_GL={user}, but its library ({_LIBS[backend][1]}) does not load; "
+                      f"install it with 'apt-get install -y {PACKAGES[backend]}'")
+        elif backend not in (*KNOWN, "disable", "disabled", "off", "false", "0", "enable",
+                             "enabled", "on", "true", "1"):
+            reason = (f"MUJOCO_GL={user} is not a GL backend MuJoCo knows "
+                      f"({', '.join(KNOWN)}); set MUJOCO_GL=egl, or unset it to let "
+                      f"symoden-bench choose")
+        if reason:
+            os.environ[_OFF] = reason
+            os.environ["MUJOCO_GL"] = "disable"
+            print(f"warning: rendering is unavailable: {reason}", file=sys.stderr)
     return os.environ["MUJOCO_GL"]
+
+
+def gl_off() -> str | None:
+    """Why `choose` turned GL off in this process (or its parent), or None."""
+    return os.environ.get(_OFF) or None
 
 
 def hint() -> str:
     """What to install for the backend in use, for error messages."""
+    if os.environ.get(_OFF):
+        return os.environ[_OFF]
     if _too_late:
         return ("mujoco was imported before symoden_bench, with MUJOCO_GL unset, so MuJoCo "
                 "took its default GL backend (glfw, which needs a display): import symoden_bench "

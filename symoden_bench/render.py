@@ -16,7 +16,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from symoden_bench._gl import RenderError, hint
+from symoden_bench._gl import RenderError, gl_off, hint
 from symoden_bench._io import atomic_path
 
 GHOST_ALPHA = 0.3
@@ -26,6 +26,8 @@ def _renderer(model, width: int, height: int):
     try:
         return mujoco.Renderer(model, height, width)
     except Exception as e:             # no GL context: the error type depends on the backend
+        if gl_off():
+            raise RenderError(hint()) from None
         raise RenderError(f"{hint()} ({type(e).__name__}: {e})") from e
 
 
