@@ -118,6 +118,11 @@ def run_closed_loop(system, controller, q0, v0, steps: int, dt: float, q_target,
     """Simulate the MJCF system under ``controller`` read every dt (zero-order hold), optional
     actuator limit |u| <= u_limit. Success: within ``tol`` (rad or m, and per s) of the target,
     angles wrapped, for the last ``hold`` seconds and at the end."""
+    if u_limit is not None and not (isinstance(u_limit, (int, float, np.number))
+                                    and np.isfinite(u_limit) and u_limit > 0):
+        raise ValueError(f"u_limit must be a finite number > 0, got {u_limit!r}")
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
     q = np.empty((steps + 1, system.nq))
     v = np.empty((steps + 1, system.nq))
     u = np.empty((steps, system.nu))

@@ -24,6 +24,12 @@ from symoden_bench import _xp
 _PACKAGE_DIR = Path(__file__).resolve().parent.parent
 
 
+STATE_LIMIT = 1e6
+"""The largest |q| (rad, m) and |v| (rad/s, m/s) `System.simulate` accepts or returns: far beyond
+any motion of these systems (task ranges are within 2 pi and ~10 per s); a state past it is a
+diverged simulation, reported with its sample and step."""
+
+
 class ModelFileError(RuntimeError):
     """An MJCF file is missing, does not compile, or breaks the benchmark's modelling rules."""
 
@@ -266,6 +272,15 @@ class System:
                              f"{(B, steps, self.nu)}, got {u.shape}")
         if not np.all(np.isfinite(u)):
             raise ValueError("u has a non-finite entry")
+        for name, a in (("q0", q0), ("v0", v0)):
+            if np.any(np.abs(a) > STATE_LIMIT):
+                i = tuple(int(k) for k in np.argwhere(np.abs(a) > STATE_LIMIT)[0])
+                raise ValueError(f"{name}[{i[0]}, {i[1]}] = {a[i]:.3g} is beyond the range of "
+                                 f"states simulated, |{name[0]}| <= {STATE_LIMIT:g}")
+        if np.any(np.abs(u) >= mujoco.mjMAXVAL):
+            b, k, j = (int(i) for i in np.argwhere(np.abs(u) >= mujoco.mjMAXVAL)[0])
+            raise ValueError(f"u of sample {b} at step {k} (actuator {j}) is {u[b, k, j]:.3g}, "
+                             f"beyond the {mujoco.mjMAXVAL:g} MuJoCo accepts (it would zero it)")
         q = np.empty((B, steps + 1, self.nq))
         v = np.empty((B, steps + 1, self.nq))
         q[:, 0], v[:, 0] = q0, v0
@@ -279,18 +294,49 @@ class System:
         control = np.repeat(u, substeps, axis=1)
         with self._lock:
             pool, datas = self._rollout_pool()
+            for d in datas:
+                for w in d.warning:
+                    w.number = 0
             state, _ = pool.rollout(m, datas, state0, control, nstep=steps * substeps)
+            warned = any(w.number for d in datas for w in d.warning)
+        if warned:
+            raise FloatingPointError(self._locate_warning(q0, v0, control, substeps))
         state = state[:, substeps - 1::substeps]
         q[:, 1:] = state[..., 1:1 + m.nq]
         v[:, 1:] = state[..., 1 + m.nq:1 + m.nq + m.nv]
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
-            raise FloatingPointError(f"{self.name}: the simulation diverged (non-finite states)")
+        out = ~((np.abs(q) <= STATE_LIMIT).all(-1) & (np.abs(v) <= STATE_LIMIT).all(-1))
+        if out.any():
+            b, k = (int(i) for i in np.argwhere(out)[0])
+            raise FloatingPointError(
+                f"{self.name}: the simulation diverged: sample {b} at step {k} left the range of "
+                f"states simulated, |q|, |v| <= {STATE_LIMIT:g} (q = {q[b, k]}, v = {v[b, k]})")
         return q, v
+
+    def _locate_warning(self, q0, v0, control, substeps: int) -> str:
+        """The first sample and step at which MuJoCo warns (and resets the state or zeroes the
+        control), found by replaying the rollout one sample at a time."""
+        m = self.model
+        d = mujoco.MjData(m)
+        for b in range(len(q0)):
+            mujoco.mj_resetData(m, d)
+            d.qpos[:], d.qvel[:] = q0[b], v0[b]
+            for n in range(control.shape[1]):
+                d.ctrl[:] = control[b, n]
+                mujoco.mj_step(m, d)
+                hit = [i for i, w in enumerate(d.warning) if w.number]
+                if hit:
+                    what = mujoco.mjtWarning(hit[0]).name.removeprefix("mjWARN_")
+                    return (f"{self.name}: MuJoCo warned {what} (a NaN, infinite or huge value) "
+                            f"in sample {b} at step {n // substeps}; the state left what MuJoCo "
+                            f"can simulate (it resets it)")
+        return f"{self.name}: MuJoCo warned during the rollout (the state was reset)"
 
     def substeps(self, dt: float | None) -> int:
         """Number of model timesteps in one sample interval dt (which must be a whole multiple)."""
         if dt is None:
             return 1
+        if not (isinstance(dt, (int, float, np.number)) and math.isfinite(dt)):
+            raise ValueError(f"dt must be a finite number of seconds, got {dt!r}")
         n = round(float(dt) / self.timestep)
         if not (dt > 0 and n >= 1 and math.isclose(n * self.timestep, dt, rel_tol=1e-9)):
             raise ValueError(f"dt = {dt!r} is not a positive multiple of the {self.name} model's "
