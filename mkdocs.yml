@@ -25,11 +25,9 @@ exclude_docs: |
   results/**/*.html
 
 # Pages built but left out of the navigation without a warning: the stores' reports (reached
-# from the results page) and docs/reliability.md until it is written; when it is, add
-# `- Reliability: reliability.md` to nav below.
+# from the results page).
 not_in_nav: |
   results/**/*.md
-  reliability.md
 
 validation:
   omitted_files: warn
@@ -67,6 +65,7 @@ nav:
   - Home: index.md
   - Tasks and conventions: tasks.md
   - Runner and store: runner.md
+  - Reliability: reliability.md
   - Models and training: models.md
   - Metrics: metrics.md
   - Control and video: control.md

@@ -20,10 +20,11 @@ def _data(args) -> int:
     except KeyError as e:
         print(f"error: {e.args[0]}", file=sys.stderr)
         return 2
+    paths = [data.cache_path(task, args.n_train, args.seed, args.cache_dir)    # checked: sizes
+             for task in chosen]
     print(f"datasets: {len(chosen)} tasks, {args.n_train} training initial conditions, "
           f"seed {args.seed}, cache {args.cache_dir or data.default_cache_dir()}")
-    for task in chosen:
-        path = data.cache_path(task, args.n_train, args.seed, args.cache_dir)
+    for task, path in zip(chosen, paths):
         cached = path.exists() and not args.refresh
         t0 = time.perf_counter()
         ds = data.load(task, args.n_train, args.seed, args.cache_dir, refresh=args.refresh,
@@ -79,6 +80,10 @@ def _train(args) -> int:
         print(f"error: {e.args[0]}", file=sys.stderr)
         return 2
     out = args.out or f"runs/{c.task}-{c.model}-n{c.n_train}-s{c.seed}"
+    finished = _claim_run_folder(out, c, resume=args.resume, force=args.force)
+    if finished:
+        print(finished)
+        return 0
     print(f"training {c.model} on {c.task}: {c.epochs} epochs = {c.updates} Adam updates "
           f"(batch: {c.batch}), lr {c.lr:g}, weight decay {c.weight_decay:g}, tau {c.tau}, "
           f"{c.solver}, {c.dtype}{', compiled' if c.compile else ''}, {c.device}; "
@@ -90,6 +95,64 @@ def _train(args) -> int:
         return 1
     print(f"final loss {run.history['loss'][-1]:.4g} after {run.history['wall_s'][-1]:.1f} s")
     return 0 if args.no_evaluate else _evaluate_run(run.path, None)
+
+
+def _claim_run_folder(out, c, *, resume: bool, force: bool) -> str | None:
+    """Make ``out`` ready for a run of config ``c``, so that no folder ever holds files of two
+    runs: a new or empty folder is used as it is; a run of another config, or a finished run of
+    this one, is replaced only with ``force`` (its files removed first); a folder that is not a
+    run folder is refused. With ``resume``, an unfinished run of this config keeps its checkpoint;
+    a finished one is left as it is, and the line saying so is returned."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    from symoden_bench.train import RUN_FILES, TrainConfig, is_run_file
+
+    out = Path(out)
+    if not out.exists() or not any(out.iterdir()):
+        return None
+    try:
+        meta = json.loads((out / "config.json").read_text())
+        stored = {**dataclasses.asdict(TrainConfig()), **meta["config"]}
+    except FileNotFoundError:
+        if any(not is_run_file(p.name) for p in out.iterdir()):
+            raise ValueError(f"{out} exists and is not a run folder (no config.json); choose a "
+                             f"new or empty folder") from None
+        stored = None                        # run files without a config: a torn start
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        if not force:
+            raise ValueError(f"{out}/config.json is damaged ({type(e).__name__}: {e}); pass "
+                             f"--force to replace the run in {out}") from None
+        stored = None
+    ours = dataclasses.asdict(c)
+    try:
+        status = json.loads((out / "status.json").read_text()).get("status")
+    except (OSError, ValueError, AttributeError):
+        status = None
+    done = status == "finished" and (out / "model.pt").exists()
+    if stored is not None and stored != ours:
+        if not force:
+            differ = sorted(k for k in ours if stored.get(k) != ours[k])
+            raise ValueError(f"{out} holds a run of another config (it differs in "
+                             f"{', '.join(differ)}); choose another --out, or pass --force to "
+                             f"replace it")
+    elif stored is not None and done:
+        if resume and not force:
+            return (f"{out}: this run already finished ({stored['epochs']} epochs); nothing to "
+                    f"resume (see 'symoden-bench evaluate {out}', or --force to train it again)")
+        if not force:
+            raise ValueError(f"{out} already holds a finished run of this config; pass --force "
+                             f"to train it again, or --resume to keep it")
+    keep = resume and stored == ours and not done
+    if stored == ours and not keep and (out / "checkpoint.pt").exists():
+        print(f"note: the unfinished run in {out} starts afresh (--resume continues it from its "
+              f"checkpoint)", file=sys.stderr)
+    for p in out.iterdir():
+        if p.is_file() and is_run_file(p.name) and \
+                not (keep and p.name in ("checkpoint.pt", "history.json")):
+            p.unlink()
+    return None
 
 
 def _evaluate(args) -> int:
@@ -183,6 +246,10 @@ def _interrupt(signum, frame):
 def _run(args) -> int:
     from symoden_bench import report, runner, sweep
 
+    if args.address and args.backend != "ray":
+        print("error: --address is the address of a Ray cluster: give --backend ray with it",
+              file=sys.stderr)
+        return 2
     overrides = list(args.set or [])
     for key, value in (("tasks", args.tasks), ("models", args.models), ("seeds", args.seeds)):
         if value:
@@ -290,7 +357,8 @@ def _score(args) -> int:
                                                 "n_train": args.n_train,
                                                 "data_seed": args.data_seed, "seed": 0}})
         write_json(d / "metrics.json", m)
-        write_json(d / "result.json", {"id": run_id, "status": "finished"})
+        write_json(d / "result.json", {"id": run_id, "status": "finished", "files": {
+            name: runner.file_sha256(d / name) for name in ("spec.json", "metrics.json")}})
         print(f"  added to {store} as {run_id}: 'symoden-bench report {store}' shows it")
     else:
         print(json.dumps({k: m[k] for k in ("train", "test", "prediction")}))
@@ -547,6 +615,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true",
                    help="continue from the run folder's last checkpoint (every 10 epochs) when "
                         "it holds one of the same config")
+    t.add_argument("--force", action="store_true",
+                   help="replace the run in --out when it is of another config, or finished")
     t.add_argument("--no-evaluate", action="store_true", help="skip the evaluation")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_train)
@@ -648,6 +718,10 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except (ValueError, RuntimeError, OSError, ArithmeticError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 1
+    except MemoryError as e:
+        print(f"error: out of memory{': ' + str(e) if str(e) else ''} (ask for less: fewer "
+              f"initial conditions, steps or runs at once)", file=sys.stderr)
         return 1
 
 

@@ -167,10 +167,19 @@ def generate(task: Task, n_train: int = 64, seed: int = 0, progress=None) -> Dat
                    key=cache_key(task, n_train, seed), sha256=_checksum(train, test, pred))
 
 
+MAX_N_TRAIN = 100_000
+"""The most training initial conditions a dataset may have (the paper's largest is 1024; 10^5 of
+the cartpole-fa task already take ~2 GB)."""
+MAX_SEED = 2**32 - 1
+"""The largest seed (torch and numpy both take it; torch refuses beyond 2^64)."""
+
+
 def _check_sizes(n_train, seed):
-    for label, value, least in (("n_train", n_train, 1), ("seed", seed, 0)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-            raise ValueError(f"{label} must be an integer >= {least}, got {value!r}")
+    for label, value, least, most in (("n_train", n_train, 1, MAX_N_TRAIN),
+                                      ("seed", seed, 0, MAX_SEED)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or \
+                not least <= value <= most:
+            raise ValueError(f"{label} must be an integer in {least}..{most}, got {value!r}")
 
 
 def cache_key(task: Task, n_train: int, seed: int) -> str:
@@ -204,6 +213,7 @@ def default_cache_dir() -> Path:
 
 
 def cache_path(task: Task, n_train: int, seed: int, cache_dir=None) -> Path:
+    _check_sizes(n_train, seed)
     key = cache_key(task, n_train, seed)
     folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     return folder / f"{task.id}-n{n_train}-s{seed}-{key[:16]}.npz"

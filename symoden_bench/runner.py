@@ -27,6 +27,7 @@ import signal
 import sys
 import time
 import traceback
+import warnings
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -75,11 +76,102 @@ def open_store(out, create: bool = True) -> Path:
 
 
 def run_state(run_dir: Path) -> dict | None:
-    """The run's result.json, or None when it has none (never run, running, or interrupted)."""
+    """The run's result.json, or None when it has none (never run, running, or interrupted) or
+    holds no result (`run_problem` says why)."""
     try:
-        return json.loads((Path(run_dir) / "result.json").read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
+        state = json.loads((Path(run_dir) / "result.json").read_text())
+    except (OSError, ValueError):
         return None
+    return state if isinstance(state, dict) and isinstance(state.get("status"), str) else None
+
+
+def file_sha256(path) -> str:
+    import hashlib
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _json_problem(path: Path, keys=()) -> str | None:
+    try:
+        obj = json.loads(path.read_text())
+    except FileNotFoundError:
+        return f"{path.name} is missing"
+    except (OSError, ValueError) as e:
+        return f"{path.name} is not valid JSON ({e})"
+    if not isinstance(obj, dict) or any(k not in obj for k in keys):
+        return f"{path.name} does not hold {'the keys ' + ', '.join(keys) if keys else 'an object'}"
+    return None
+
+
+def run_problem(run_dir) -> str | None:
+    """Why the run in ``run_dir``, done by its result.json, cannot be trusted (a file damaged,
+    missing or changed since the run wrote it), or None when it is sound or not done. result.json
+    holds the SHA-256 of every other file of the run (``files``); a run written before it did is
+    checked by reading its files instead."""
+    d = Path(run_dir)
+    path = d / "result.json"
+    if not path.exists():
+        return None
+    problem = _json_problem(path, ("status",))
+    if problem:
+        return problem
+    state = json.loads(path.read_text())
+    if state["status"] not in (*TERMINAL, "failed"):
+        return f"result.json has an unknown status {state['status']!r}"
+    if state["status"] == "failed":
+        return None                                      # redone anyway
+    files = state.get("files")
+    if isinstance(files, dict):
+        for name, digest in files.items():
+            f = d / name
+            if Path(name).name != name or not f.is_file():
+                return f"{name} is missing"
+            if file_sha256(f) != digest:
+                return f"{name} does not match its SHA-256 in result.json (damaged or changed)"
+        return None
+    if state["status"] != "finished":
+        return None
+    for name, keys in (("config.json", ("config",)), ("status.json", ("status",)),
+                       ("history.json", ("loss",))):
+        if (problem := _json_problem(d / name, keys)):
+            return problem
+    if (d / "metrics.json").exists() or _evaluated(d):
+        if (problem := _json_problem(d / "metrics.json", ("train", "test", "prediction"))):
+            return problem
+    try:
+        import torch
+        torch.load(d / "model.pt", map_location="cpu", weights_only=True)["state_dict"]
+    except FileNotFoundError:
+        return "model.pt is missing"
+    except Exception as e:
+        return f"model.pt cannot be read ({type(e).__name__}: {e})"
+    return None
+
+
+def _evaluated(d: Path) -> bool:
+    try:
+        return bool(json.loads((d / "spec.json").read_text()).get("evaluate", True))
+    except (OSError, ValueError, AttributeError):
+        return True
+
+
+def set_aside(out: Path, run_dir: Path, reason: str) -> Path:
+    """Move a damaged run out of ``runs/`` into ``damaged/`` (with ``damaged.txt``, the reason),
+    so that it is redone and never reported; returns where it went."""
+    where = out / "damaged" / f"{run_dir.name}.{time.strftime('%Y%m%dT%H%M%S')}"
+    k = 1
+    while where.exists():
+        where = where.with_name(f"{where.name.split('~')[0]}~{k}")
+        k += 1
+    where.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(run_dir, where)
+    (where / "damaged.txt").write_text(reason + "\n")
+    print(f"  damaged: {run_dir.name}: {reason}; set aside in {where}, and redone",
+          file=sys.stderr)
+    return where
 
 
 def execute(spec: dict, run_dir: str, threads: int) -> dict:
@@ -88,6 +180,7 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
     import torch
 
     from symoden_bench import provenance, score
+    from symoden_bench.metrics import NonFinite
     from symoden_bench.train import Diverged, train
 
     torch.set_num_threads(threads)
@@ -95,8 +188,14 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
     run_dir = Path(run_dir)
     s = RunSpec.from_dict(spec)
     checkpoint = run_dir / "checkpoint.pt"
-    keep = checkpoint.exists() and (run_dir / "spec.json").exists() and \
-        json.loads((run_dir / "spec.json").read_text()) == spec
+    notes = []
+    keep = checkpoint.exists()
+    if keep:                  # the checkpoint itself is checked against the config, by `train`
+        try:
+            keep = json.loads((run_dir / "spec.json").read_text()) == spec
+        except (OSError, ValueError) as e:
+            notes.append(f"spec.json beside the checkpoint is damaged ({e}): the checkpoint is "
+                         f"checked against its own config instead")
     if run_dir.exists():             # a half-finished run: resumed from its checkpoint, if any
         for p in run_dir.iterdir():
             if not (keep and p.name in ("checkpoint.pt", "history.json")):
@@ -107,16 +206,29 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
     t0 = time.time()
     result = {"id": s.id, "started": t0}
     try:
-        with open(run_dir / "log.txt", "w") as log:
-            run = train(s.config, run_dir, progress=False, resume=keep)
-            if keep:
-                print(f"resumed from the checkpoint of epoch "
-                      f"{json.loads((run_dir / 'config.json').read_text()).get('resumed_at_epoch')}",
-                      file=log)
+        with open(run_dir / "log.txt", "w") as log, warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            for note in notes:
+                print(note, file=log)
+            try:
+                run = train(s.config, run_dir, progress=False, resume=keep)
+            finally:
+                notes += [str(w.message) for w in seen if issubclass(w.category, UserWarning)]
+                for w in seen:
+                    print(f"warning: {w.message}", file=log)
+            resumed = json.loads((run_dir / "config.json").read_text()).get("resumed_at_epoch")
+            if resumed is not None:
+                print(f"resumed from the checkpoint of epoch {resumed}", file=log)
             print(f"trained: {run.history['loss'][-1]:.4g} final loss, "
                   f"{run.history['wall_s'][-1]:.1f} s", file=log)
             if s.evaluate:
-                m = score.score_run(run_dir)
+                try:
+                    m = score.score_run(run_dir)
+                except NonFinite as e:    # a finite but huge loss: a model that blows up
+                    reason = (f"trained to a final loss of {run.history['loss'][-1]:.3g}, but "
+                              f"its evaluation is not finite: {e}")
+                    write_json(run_dir / "status.json", {"status": "diverged", "reason": reason})
+                    raise Diverged(reason) from None
                 print(f"evaluated: test error {m['test']['mean']:.4g}", file=log)
         result.update(status="finished", train_wall_s=run.history["wall_s"][-1])
     except Diverged as e:
@@ -126,6 +238,10 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
         result.update(status="failed", reason=f"{type(e).__name__}: {e}")
     result["wall_s"] = time.time() - t0
     result["peak_rss_MiB"], result["peak_rss_scope"] = _peak_MiB(), peak_scope
+    if notes:
+        result["notes"] = notes
+    result["files"] = {p.name: file_sha256(p) for p in sorted(run_dir.iterdir())
+                       if p.is_file() and not p.name.startswith(".")}
     write_json(run_dir / "result.json", result)
     return result
 
@@ -248,7 +364,11 @@ def _run_sweep(preset, out, backend, workers, threads, address, progress, t_star
     summary = Summary(total=len(specs))
     todo = []
     for s in specs:
-        state = run_state(out / "runs" / s.id)
+        d = out / "runs" / s.id
+        problem = run_problem(d)
+        if problem:
+            set_aside(out, d, problem)
+        state = run_state(d)
         if state is not None and state["status"] in TERMINAL:
             summary.skipped.append(s.id)
         else:
@@ -294,15 +414,24 @@ def control_runs(specs: list[RunSpec], out: Path, *, video: bool = True,
         d = out / "runs" / s.id
         if name is None or not {"V", "g"} <= models.get(s.config.model).exposes:
             continue
-        if (run_state(d) or {}).get("status") == "finished" and \
-                not (d / f"control-{name}.json").exists():
+        if (run_state(d) or {}).get("status") != "finished":
+            continue
+        done = d / f"control-{name}.json"
+        if done.exists() and (problem := _json_problem(done, ("success",))):
+            print(f"  damaged: {s.id}: {problem}: its control is redone", file=sys.stderr)
+            done.unlink()
+        if not done.exists():
             todo.append((s.id, name, d))
     bar = None
     if progress and todo:
         from tqdm.auto import tqdm
         bar = tqdm(total=len(todo), desc="control", unit="run")
     for spec_id, name, d in todo:
-        run = load_run(d)
+        try:
+            run = load_run(d)
+        except Exception as e:    # damaged since the sweep checked it: set aside, redone later
+            set_aside(out, d, f"its model cannot be loaded for control ({type(e).__name__}: {e})")
+            continue
         try:
             result = control.run_scenario(name, model=run.model)
         except Exception as e:        # a diverging or singular controller: recorded, go on
@@ -333,6 +462,8 @@ def _record(summary: Summary, spec_id: str, result: dict, bar) -> None:
         bar.set_postfix_str(f"{result['status']}: {spec_id}")
     if result["status"] != "finished":
         print(f"  {result['status']}: {spec_id}: {result.get('reason', '')}", file=sys.stderr)
+    for note in result.get("notes", []):
+        print(f"  note: {spec_id}: {note}", file=sys.stderr)
 
 
 def _bar(n: int, progress: bool):

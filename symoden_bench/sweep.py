@@ -234,9 +234,12 @@ def load(name_or_path: str, overrides: list[str] | tuple = ()) -> Preset:
             raise PresetError(f"unknown preset {name_or_path!r}; presets: {', '.join(names())} "
                               f"(or a path to a .toml file)")
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as e:
         raise PresetError(f"{path}: cannot read ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise PresetError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason}); a preset is a "
+                          f"TOML file") from None
     except tomllib.TOMLDecodeError as e:
         raise PresetError(f"{path}: not valid TOML: {e}") from None
     for item in overrides:

@@ -75,6 +75,7 @@ class TrainConfig:
         for unknown names) before any work starts."""
         task = tasks.get(self.task)
         cls = models.get(self.model)
+        _check_arch(self.model, cls, self.arch)
         models.build(self.model, task, **self.arch)        # unsupported task or bad arch: fails now
         c = dataclasses.replace(self, task=task.name)
         if c.lr is None:
@@ -82,11 +83,12 @@ class TrainConfig:
         if c.weight_decay is None:
             c.weight_decay = 5e-5 if task.system.startswith("acrobot") else 1e-4
         problems = []
-        for name, least in (("n_train", 1), ("epochs", 1), ("tau", 1), ("data_seed", 0),
-                            ("seed", 0)):
+        for name, least, most in (("n_train", 1, data.MAX_N_TRAIN), ("epochs", 1, 10**9),
+                                  ("tau", 1, 10**6), ("data_seed", 0, data.MAX_SEED),
+                                  ("seed", 0, data.MAX_SEED)):
             v = getattr(c, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < least:
-                problems.append(f"{name} must be an integer >= {least}, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, int) or not least <= v <= most:
+                problems.append(f"{name} must be an integer in {least}..{most}, got {v!r}")
         if cls.fits == "trajectory" and isinstance(c.tau, int) and c.tau >= task.points:
             problems.append(f"tau = {c.tau} needs trajectories longer than the task's "
                             f"{task.points} points (tau <= {task.points - 1})")
@@ -109,7 +111,13 @@ class TrainConfig:
         elif c.compile and c.device == "cpu" and not _cpp_compiler():
             problems.append("compile = true needs a C++ compiler for torch.compile on a CPU "
                             "(none found: install one, e.g. apt-get install -y g++, or set CXX)")
-        if c.device.startswith("cuda") and not torch.cuda.is_available():
+        try:
+            kind = torch.device(c.device).type if isinstance(c.device, str) else None
+        except (RuntimeError, TypeError):
+            kind = None
+        if kind not in ("cpu", "cuda"):
+            problems.append(f"device must be cpu, cuda or cuda:N, got {c.device!r}")
+        elif kind == "cuda" and not torch.cuda.is_available():
             problems.append(f"device {c.device!r} asked for, but CUDA is not available")
         if problems:
             raise ValueError("bad training config: " + "; ".join(problems))
@@ -135,11 +143,52 @@ class TrainConfig:
         return self.epochs * self.updates_per_epoch()
 
 
+MAX_WIDTH = 65536
+
+
+def _check_arch(family: str, cls, arch) -> None:
+    """``arch``, checked against the widths family ``cls`` takes: lists of widths in
+    1..`MAX_WIDTH`, and ``eps`` (the M^-1 floor) a finite number > 0; raises ValueError."""
+    import inspect
+    if not isinstance(arch, dict):
+        raise ValueError(f"arch must be a table of widths, got {arch!r}")
+    known = [n for n in inspect.signature(cls.__init__).parameters
+             if n not in ("self", "geometry") and not n.endswith("_fn")]
+    for key, value in arch.items():
+        if key not in known:
+            raise ValueError(f"arch.{family}: unknown key {key!r}; {family} takes "
+                             f"{', '.join(known)}")
+        if key == "eps":
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                    not (math.isfinite(value) and value > 0):
+                raise ValueError(f"arch.{family}.eps must be a finite number > 0, got {value!r}")
+        elif isinstance(value, (str, bytes)) or not hasattr(value, "__iter__") or not all(
+                isinstance(w, int) and not isinstance(w, bool) and 1 <= w <= MAX_WIDTH
+                for w in value):
+            raise ValueError(f"arch.{family}.{key} must be a list of widths in 1..{MAX_WIDTH}, "
+                             f"got {value!r}")
+
+
 def _cpp_compiler() -> str | None:
     """The C++ compiler torch.compile's CPU backend would call, if one is installed."""
     import shutil
     names = [os.environ["CXX"]] if os.environ.get("CXX") else ["g++", "clang++", "c++"]
     return next(filter(None, map(shutil.which, names)), None)
+
+
+RUN_FILES = ("config.json", "history.json", "status.json", "model.pt", "checkpoint.pt",
+             "checkpoint-damaged.pt", "metrics.json", "evaluation.png")
+"""The files `train` and its evaluation write into a run folder; with `is_run_file`, the control
+results (``control-*.json``, ``control-*.png``, ``*.mp4``) too."""
+
+
+def is_run_file(name: str) -> bool:
+    """Whether a file of this name in a run folder belongs to the run (see `RUN_FILES`; hidden
+    ``.NAME-*`` files are the temporaries of atomic writes cut short)."""
+    if name.startswith("."):
+        return name.endswith((".json", ".pt", ".png", ".mp4", ".gif"))
+    return name in RUN_FILES or name.endswith(".mp4") or (
+        name.startswith("control-") and name.endswith((".json", ".png")))
 
 
 class Diverged(RuntimeError):
@@ -357,25 +406,65 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
     return Run(path=out, config=c, model=model, history=history, status=status)
 
 
+CHECKPOINT_HEADER = b"symoden-bench checkpoint sha256="
+"""A checkpoint file: this header, the SHA-256 (hex) of the rest and a newline, then the rest, a
+`torch.save` of the training state. A damaged checkpoint is never resumed."""
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be trusted: damaged (its checksum fails) or unreadable."""
+
+
 def _save_checkpoint(path: Path, c: TrainConfig, epoch, model, opt, sched, gen, history):
-    """Everything a resumed run needs, atomically (``torch.load(..., weights_only=True)``)."""
-    with atomic_path(path) as tmp:
-        torch.save({"config": dataclasses.asdict(c), "epoch": epoch, "spec": model.spec(),
-                    "state_dict": model.state_dict(), "optimizer": opt.state_dict(),
-                    "scheduler": sched.state_dict() if sched is not None else None,
-                    "generator": gen.get_state(), "history": history}, tmp)
+    """Everything a resumed run needs, atomically, with its checksum (`CHECKPOINT_HEADER`)."""
+    import hashlib
+    import io
+    buf = io.BytesIO()
+    torch.save({"config": dataclasses.asdict(c), "epoch": epoch, "spec": model.spec(),
+                "state_dict": model.state_dict(), "optimizer": opt.state_dict(),
+                "scheduler": sched.state_dict() if sched is not None else None,
+                "generator": gen.get_state(), "history": history}, buf)
+    blob = buf.getvalue()
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        f.write(CHECKPOINT_HEADER + hashlib.sha256(blob).hexdigest().encode() + b"\n")
+        f.write(blob)
+
+
+def load_checkpoint(path) -> dict:
+    """The training state in checkpoint ``path``, its checksum verified (one written before
+    checkpoints had one is read as it is, with a warning); raises `CheckpointError`."""
+    import hashlib
+    import io
+    path = Path(path)
+    raw = path.read_bytes()
+    if raw.startswith(CHECKPOINT_HEADER):
+        head, _, blob = raw.partition(b"\n")
+        if hashlib.sha256(blob).hexdigest().encode() != head[len(CHECKPOINT_HEADER):]:
+            raise CheckpointError(f"{path} does not match its SHA-256 (damaged)")
+    else:
+        blob = raw
+        warnings.warn(f"{path} has no checksum (an earlier version wrote it): resumed unverified")
+    try:
+        state = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
+    except Exception as e:             # a torn or foreign file
+        raise CheckpointError(f"{path} cannot be read ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path} is not a training checkpoint")
+    return state
 
 
 def _read_checkpoint(out: Path, c: TrainConfig):
-    """The checkpoint in ``out`` if it is this config's and readable, else None (with a warning
-    that says why, when there is a checkpoint: the run then starts afresh)."""
+    """The checkpoint in ``out`` if it is this config's and sound, else None (with a warning
+    that says why, when there is a checkpoint: the run then starts afresh; a damaged one is set
+    aside as ``checkpoint-damaged.pt``)."""
     path = out / "checkpoint.pt"
     if not path.exists():
         return None
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:             # a torn or foreign file: start again
-        warnings.warn(f"{path} cannot be read ({type(e).__name__}): training starts afresh")
+        state = load_checkpoint(path)
+    except CheckpointError as e:
+        os.replace(path, out / "checkpoint-damaged.pt")
+        warnings.warn(f"{e}: set aside as checkpoint-damaged.pt; training starts afresh")
         return None
     # keys a later version added take their defaults, so its checkpoints stay resumable
     stored = {**dataclasses.asdict(TrainConfig()), **state.get("config", {})}
@@ -389,16 +478,24 @@ def _read_checkpoint(out: Path, c: TrainConfig):
 
 
 def load_run(path) -> Run:
-    """A run folder written by `train`."""
+    """A run folder written by `train`; a missing or damaged file raises ValueError naming it."""
     path = Path(path)
-    try:
-        meta = json.loads((path / "config.json").read_text())
-        status = json.loads((path / "status.json").read_text())["status"]
-    except FileNotFoundError as e:
-        raise ValueError(f"{path} is not a training run folder (missing {Path(e.filename).name})") \
-            from None
+
+    def read(name):
+        try:
+            return json.loads((path / name).read_text())
+        except FileNotFoundError:
+            raise ValueError(f"{path} is not a training run folder (missing {name})") from None
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{path / name} is damaged ({e})") from None
+    meta, status = read("config.json"), read("status.json").get("status")
     if status != "finished" or not (path / "model.pt").exists():
         raise ValueError(f"run {path} has no finished model (status: {status})")
-    history = json.loads((path / "history.json").read_text())
-    return Run(path=path, config=TrainConfig(**meta["config"]), model=models.load(path / "model.pt"),
-               history=history, status=status)
+    history = read("history.json")
+    try:
+        model = models.load(path / "model.pt")
+    except Exception as e:               # a truncated or foreign file
+        raise ValueError(f"{path / 'model.pt'} cannot be read ({type(e).__name__}: {e})") \
+            from None
+    return Run(path=path, config=TrainConfig(**meta["config"]), model=model, history=history,
+               status=status)

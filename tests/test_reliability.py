@@ -157,3 +157,287 @@ def test_score_imports_a_field_from_the_current_folder(tmp_path):
                         "nosuch:zero"], cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode == 1 and r.stderr.startswith("error: --field nosuch:zero: cannot import")
     assert r.stderr.count("\n") == 1
+
+
+# --- damaged store files: named, set aside, redone ---------------------------------------------
+
+def _one_run_store(tmp_path, extra=()):
+    preset = sweep.load("smoke", [*ONE_RUN, "train.epochs=2", *extra])
+    out = tmp_path / "store"
+    s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)
+    assert s.complete and len(s.finished) == 1
+    return preset, out, out / "runs" / s.finished[0]
+
+
+def _damaged(out: Path) -> dict:
+    return {d.name.split(".2")[0]: (d / "damaged.txt").read_text()
+            for d in (out / "damaged").iterdir()} if (out / "damaged").exists() else {}
+
+
+@pytest.mark.parametrize("damage, needle", [
+    (lambda d: (d / "metrics.json").write_text((d / "metrics.json").read_text()[:50]),
+     "metrics.json does not match its SHA-256"),
+    (lambda d: (d / "model.pt").write_bytes((d / "model.pt").read_bytes()[:100]),
+     "model.pt does not match its SHA-256"),
+    (lambda d: (d / "result.json").write_text("[]"), "result.json does not hold the keys status"),
+    (lambda d: (d / "result.json").write_text("{}"), "result.json does not hold the keys status"),
+    (lambda d: (d / "result.json").write_text('{"status": "fini'), "result.json is not valid"),
+])
+def test_a_damaged_finished_run_is_named_set_aside_and_redone(tmp_path, damage, needle, capsys):
+    preset, out, d = _one_run_store(tmp_path)
+    first = json.loads((d / "result.json").read_text())["started"]
+    damage(d)
+    capsys.readouterr()
+    s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)
+    assert s.complete and s.finished == [d.name] and not s.skipped
+    assert json.loads((d / "result.json").read_text())["started"] > first      # redone
+    assert runner.run_problem(d) is None
+    assert needle in _damaged(out)[d.name]                                      # kept, named
+    assert needle in capsys.readouterr().err
+
+
+def test_a_run_written_before_checksums_is_checked_by_reading_its_files(tmp_path):
+    preset, out, d = _one_run_store(tmp_path)
+    state = json.loads((d / "result.json").read_text())
+    del state["files"]
+    (d / "result.json").write_text(json.dumps(state))
+    assert runner.run_problem(d) is None
+    (d / "metrics.json").write_text((d / "metrics.json").read_text()[:50])
+    assert runner.run_problem(d).startswith("metrics.json is not valid JSON")
+    s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)
+    assert s.finished == [d.name] and "metrics.json" in _damaged(out)[d.name]
+
+
+def _interrupted_run(tmp_path):
+    """A run folder as a sweep leaves it when killed after epoch 15 (checkpoint of epoch 10)."""
+    from symoden_bench.train import train
+    spec = sweep.load("smoke", [*ONE_RUN, "train.epochs=30"]).runs()[0]
+    d = tmp_path / spec.id
+    d.mkdir()
+    (d / "spec.json").write_text(json.dumps(spec.to_dict()))
+
+    def killed(epoch, model, history):
+        if epoch == 15:
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        train(spec.config, d, progress=False, on_epoch=killed)
+    assert (d / "checkpoint.pt").exists()
+    return spec, d
+
+
+def test_a_damaged_spec_beside_a_checkpoint_does_not_wedge_the_run(tmp_path):
+    spec, d = _interrupted_run(tmp_path)
+    (d / "spec.json").write_text((d / "spec.json").read_text()[:30])
+    result = runner.execute(spec.to_dict(), str(d), 1)
+    assert result["status"] == "finished", result
+    log = (d / "log.txt").read_text()
+    assert "spec.json beside the checkpoint is damaged" in log
+    assert "resumed from the checkpoint of epoch 10" in log
+    assert any("spec.json" in n for n in result["notes"])
+
+
+def test_a_bit_flipped_checkpoint_is_never_resumed(tmp_path):
+    from symoden_bench import train
+    spec, d = _interrupted_run(tmp_path)
+    raw = bytearray((d / "checkpoint.pt").read_bytes())
+    raw[len(raw) // 2] ^= 0x10
+    (d / "checkpoint.pt").write_bytes(bytes(raw))
+    with pytest.raises(train.CheckpointError, match="does not match its SHA-256"):
+        train.load_checkpoint(d / "checkpoint.pt")
+    result = runner.execute(spec.to_dict(), str(d), 1)
+    assert result["status"] == "finished"
+    assert "resumed" not in (d / "log.txt").read_text()                 # trained afresh
+    assert any("does not match its SHA-256" in n for n in result["notes"])
+    assert (d / "checkpoint-damaged.pt").read_bytes() == bytes(raw)     # kept, aside
+
+
+def test_a_truncated_model_with_control_is_set_aside_and_redone(tmp_path):
+    extra = ['sweep.tasks=["pendulum-embed"]', 'sweep.models=["symoden"]', "control.enabled=true",
+             "control.video=false"]
+    preset, out, d = _one_run_store(tmp_path, extra)
+    (d / "control-pendulum-swingup.json").unlink()
+    (d / "model.pt").write_bytes((d / "model.pt").read_bytes()[:200])
+    s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)
+    assert s.complete and s.finished == [d.name] and s.controlled == [d.name]
+    assert "model.pt" in _damaged(out)[d.name]
+    # a control summary cut short is redone, not taken as done
+    (d / "control-pendulum-swingup.json").write_text('{"succ')
+    assert runner.control_runs(preset.runs(), out, video=False, progress=False) == [d.name]
+    assert "success" in json.loads((d / "control-pendulum-swingup.json").read_text())
+
+
+# --- one run per folder ------------------------------------------------------------------------
+
+def _train(out, *extra):
+    from symoden_bench import cli
+    return cli.main(["train", "--task", "pendulum-qp", "--model", "naive", "--n-train", "4",
+                     "--epochs", "2", "--quiet", "--out", str(out), *extra])
+
+
+def test_train_over_a_run_of_another_config_refuses_without_force_and_never_mixes(tmp_path,
+                                                                                  capsys):
+    out = tmp_path / "R"
+    assert _train(out) == 0
+    first = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert "metrics.json" in first
+    capsys.readouterr()
+    assert _train(out, "--epochs", "3", "--no-evaluate") == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds a run of another config (it differs in epochs)" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == first        # untouched
+    assert _train(out, "--epochs", "3", "--no-evaluate", "--force") == 0
+    names = {p.name for p in out.iterdir()}
+    assert "metrics.json" not in names and "evaluation.png" not in names   # none of the first's
+    assert json.loads((out / "config.json").read_text())["config"]["epochs"] == 3
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("mine")
+    assert _train(tmp_path / "mine", "--force") == 1                       # not a run folder
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "mine"
+
+
+def test_resume_of_a_finished_run_says_so_and_leaves_it(tmp_path, capsys):
+    out = tmp_path / "R"
+    assert _train(out, "--no-evaluate") == 0
+    model = (out / "model.pt").read_bytes()
+    capsys.readouterr()
+    assert _train(out, "--no-evaluate", "--resume") == 0
+    assert "this run already finished (2 epochs); nothing to resume" in capsys.readouterr().out
+    assert (out / "model.pt").read_bytes() == model
+    assert _train(out, "--no-evaluate") == 1          # the same config again: only with --force
+    assert "already holds a finished run" in capsys.readouterr().err
+
+
+# --- numbers that would come back wrong quietly ------------------------------------------------
+
+@pytest.mark.parametrize("blowup", [float("inf"), 1e200])
+def test_a_model_whose_evaluation_blows_up_is_recorded_as_diverged(tmp_path, monkeypatch, blowup):
+    """A loss that stays finite but huge (7e15) gives a model whose predictions overflow: the run
+    is diverged, with the reason, not failed (retried forever) nor finished with an inf score."""
+    from symoden_bench import metrics
+    rollout = metrics.rollout
+    monkeypatch.setattr(metrics, "rollout", lambda *a, **k: rollout(*a, **k) * blowup)
+    spec = sweep.load("smoke", [*ONE_RUN, "train.epochs=2"]).runs()[0]
+    result = runner.execute(spec.to_dict(), str(tmp_path / spec.id), 1)
+    assert result["status"] == "diverged", result
+    assert "its evaluation is not finite" in result["reason"]
+    assert "final loss" in result["reason"] and "split" in result["reason"]
+    assert json.loads((tmp_path / spec.id / "status.json").read_text())["status"] == "diverged"
+
+
+# --- simulate: MuJoCo's warnings and states out of range ---------------------------------------
+
+def test_simulate_raises_where_mujoco_would_reset_the_state_or_zero_the_control():
+    from symoden_bench import systems
+    s = systems.load("cartpole")
+    q0, v0 = [[0.0, 0.1], [0.0, 0.2]], [[0.0, 0.0], [0.0, 0.0]]
+    q, v = s.simulate(q0, v0, [[1.0], [-1.0]], 5, 0.02)                 # fine
+    u = [[1.0], [1e11]]
+    with pytest.raises(ValueError, match=r"u of sample 1 at step 0 .* beyond the 1e\+10 MuJoCo"):
+        s.simulate(q0, v0, u, 5, 0.02)
+    with pytest.raises(FloatingPointError, match="sample 1 at step 0"):  # MuJoCo's BADQPOS
+        s.simulate(q0, v0, [[1.0], [1e9]], 5, 0.02)
+    with pytest.raises(ValueError, match=r"v0\[1, 1\] = 1e\+09 is beyond the range"):
+        s.simulate(q0, [[0.0, 0.0], [0.0, 1e9]], [[1.0], [1.0]], 5, 0.02)
+    pendulum = systems.load("pendulum")
+    with pytest.raises(FloatingPointError, match=r"sample 1 at step 52 left the range"):
+        pendulum.simulate([[0.1], [0.1]], [[0.0], [0.0]], [[1.0], [1e5]], 100, 0.05)
+    for dt in (float("nan"), float("inf"), -0.02, 0.0):
+        with pytest.raises(ValueError, match="dt"):
+            s.simulate(q0, v0, [[1.0], [1.0]], 5, dt)
+
+
+# --- bad input: one line naming what is wrong, before any work ---------------------------------
+
+@pytest.mark.parametrize("override, needle", [
+    ("arch.symoden.bogus=[4]", "arch.symoden: unknown key 'bogus'; symoden takes L, V, g, eps"),
+    ("arch.symoden.eps=-1", "arch.symoden.eps must be a finite number > 0"),
+    ("arch.naive.hidden=[100000000]", "arch.naive.hidden must be a list of widths in 1..65536"),
+    ("train.device=bogus", "device must be cpu, cuda or cuda:N, got 'bogus'"),
+    ("sweep.seeds=[100000000000000000000]", "seed must be an integer in 0..4294967295"),
+    ("sweep.n_train=[100000000]", "n_train must be an integer in 1..100000"),
+])
+def test_bad_overrides_are_refused_when_the_preset_loads(override, needle):
+    with pytest.raises(sweep.PresetError, match="smoke.toml: .*" + needle.replace(".", r"\.")
+                       .replace("[", r"\[").replace("(", r"\(")):
+        sweep.load("smoke", [override])
+
+
+def test_a_preset_that_is_not_utf8_is_named(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes('[sweep]\ndescription = "café"\n'.encode("latin-1"))
+    with pytest.raises(sweep.PresetError, match=f"{path}: not UTF-8 text"):
+        sweep.load(str(path))
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["data", "--task", "pendulum-qp", "--n-train", "100000000"],
+     "n_train must be an integer in 1..100000, got 100000000"),
+    (["data", "--task", "pendulum-qp", "--seed", "100000000000000000000"],
+     "seed must be an integer in 0..4294967295"),
+    (["run", "smoke", "--seeds", "100000000000000000000"], "seed must be an integer in 0.."),
+    (["run", "smoke", "--set", "train.device=bogus"], "device must be cpu, cuda or cuda:N"),
+    (["run", "smoke", "--address", "ray://h:10001"], "--address is the address of a Ray cluster"),
+    (["control", "--scenario", "pendulum-swingup", "--u-limit", "-1"],
+     "u_limit must be a finite number > 0, got -1.0"),
+    (["control", "--scenario", "pendulum-swingup", "--u-limit", "nan"],
+     "u_limit must be a finite number > 0, got nan"),
+])
+def test_bad_options_fail_in_one_line_before_any_work(tmp_path, monkeypatch, capsys, argv,
+                                                      needle):
+    from symoden_bench import cli
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(argv) in (1, 2)
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and needle in captured.err, captured.err
+    assert captured.out == "" and not list(tmp_path.iterdir())     # nothing done, nothing made
+
+
+# --- a GL backend that cannot work stops only rendering ----------------------------------------
+
+def _gl_cases():
+    from symoden_bench import _gl
+    cases = [("bogus", "is not a GL backend MuJoCo knows")]
+    if not _gl.loads("osmesa"):
+        cases.append(("osmesa", "its library (libOSMesa.so.8) does not load"))
+    return cases
+
+
+@pytest.mark.parametrize("backend, why", _gl_cases())
+def test_a_bad_mujoco_gl_warns_once_and_stops_only_rendering(tmp_path, backend, why):
+    env = {**os.environ, "MUJOCO_GL": backend, "SYMODEN_BENCH_CACHE": str(tmp_path / "cache")}
+    env.pop("PYOPENGL_PLATFORM", None)
+
+    def run(*argv):
+        return subprocess.run([sys.executable, "-m", "symoden_bench", *argv], env=env,
+                              cwd=tmp_path, capture_output=True, text=True)
+    warning = f"warning: rendering is unavailable: MUJOCO_GL={backend}"
+    r = run("--help")
+    assert r.returncode == 0 and r.stderr.count("\n") == 1 and r.stderr.startswith(warning)
+    assert why in r.stderr
+    r = run("data", "--task", "pendulum-qp", "--n-train", "4", "--quiet")
+    assert r.returncode == 0 and r.stderr.count("\n") == 1, r.stderr
+    r = subprocess.run([sys.executable, "-c", "import symoden_bench, dm_control.suite"], env=env,
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and r.stderr.count("\n") == 1, r.stderr
+    r = run("render", "--task", "pendulum-qp", "--steps", "2", "--out", "v.mp4")
+    lines = r.stderr.splitlines()
+    assert r.returncode == 1 and len(lines) == 2, r.stderr
+    assert lines[1].startswith(f"error: MUJOCO_GL={backend}") and why in lines[1]
+    assert not (tmp_path / "v.mp4").exists()
+
+
+def test_evaluate_of_a_damaged_run_names_the_file(tmp_path, capsys):
+    from symoden_bench import cli
+    out = tmp_path / "R"
+    assert _train(out, "--no-evaluate") == 0
+    model = (out / "model.pt").read_bytes()
+    (out / "model.pt").write_bytes(model[:300])
+    capsys.readouterr()
+    assert cli.main(["evaluate", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{out / 'model.pt'} cannot be read" in err, err
+    (out / "model.pt").write_bytes(model)
+    (out / "history.json").write_text('{"loss": [1.0')
+    assert cli.main(["evaluate", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{out / 'history.json'} is damaged" in err, err
