@@ -48,8 +48,8 @@ def check_name(name: str, what: str, longest: int = 64) -> str:
     otherwise. For user-supplied names that become file or folder names."""
     if not isinstance(name, str) or not name or len(name) > longest \
             or not set(name) <= _NAME_CHARS or not name[0].isalnum():
-        raise ValueError(f"{what} {name!r} is not a plain name: use 1 to {longest} letters, digits, "
-                         f"'_', '+' or '-', starting with a letter or digit")
+        raise ValueError(f"{what} {name!r} is not a plain name: use 1 to {longest} letters, "
+                         f"digits, '_', '+' or '-', starting with a letter or digit")
     return name
 
 
