@@ -6,15 +6,20 @@ Store layout (``RESULTS_DIR``)::
     store.json            format version, package version, the sweeps run into it
     runs/<run id>/        one run: spec.json, provenance.json, config.json, history.json,
                           model.pt, metrics.json, evaluation.png, log.txt,
-                          result.json (written last: finished / diverged / failed),
-                          traceback.txt (a failed run's); with the preset's [control]:
-                          control-SCENARIO.json, control-SCENARIO.png, SCENARIO.mp4
+                          result.json (written last: finished / diverged / failed, and
+                          the SHA-256 of every other file), traceback.txt (a failed run's);
+                          with the preset's [control]: control-SCENARIO.json,
+                          control-SCENARIO.png, SCENARIO.mp4
+    damaged/<run id>.<time>/  a run set aside because a file of it was damaged (damaged.txt)
+    .lock, .workers.lock  held by the sweep running on the store, and by each of its workers
 
-A run is done when its ``result.json`` exists; `run_sweep` skips done runs and redoes any other:
-a half-finished run continues from its last checkpoint (every 10 epochs), exactly as if it had
-not stopped, or starts again where it has none. ``finished`` and ``diverged`` runs are kept;
-``failed`` ones (an exception, a killed worker) are retried by the next call. Every file is
-written atomically, so the report never reads a partial run.
+A run is done when its ``result.json`` says so and its files match their checksums
+(`run_problem`; a damaged run is set aside and redone); `run_sweep` skips done runs and redoes
+any other: a half-finished run continues from its last checkpoint (every 10 epochs, checksummed),
+exactly as if it had not stopped, or starts again where it has none. ``finished`` and
+``diverged`` runs are kept; ``failed`` ones (an exception, a killed worker) are retried by the
+next call. Every file is written atomically, so the report never reads a partial run. Ctrl-C
+stops the workers at once and keeps their checkpoints (docs/reliability.md).
 """
 
 from __future__ import annotations
