@@ -105,7 +105,8 @@ class ControlModel:
         raise NotImplementedError
 
     def field_x(self, x, u):
-        """dx/dt (B, obs_dim) in the task's observation coordinates x (B, obs_dim)."""
+        """dx/dt (B, obs_dim) in the task's observation coordinates x (B, obs_dim), in x's
+        dtype (float64, or float32 for cheaper MPC rollouts)."""
         raise NotImplementedError
 
     def energy(self, q, v):
@@ -200,9 +201,14 @@ class _Learned(ControlModel):
         self.model = copy.deepcopy(model).double().eval()
         for p in self.model.parameters():
             p.requires_grad_(False)
+        self._copies = {}
 
     def field_x(self, x, u):
-        return self.model(x, u)
+        if x.dtype == torch.float64:
+            return self.model(x, u)
+        if x.dtype not in self._copies:                 # e.g. float32 MPC rollouts
+            self._copies[x.dtype] = copy.deepcopy(self.model).to(x.dtype)
+        return self._copies[x.dtype](x, u)
 
     def field(self, q, v, u):
         G = self.geometry

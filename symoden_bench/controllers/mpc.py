@@ -73,25 +73,31 @@ def stage_cost(domain: str, x, u_rel):
 
 class MPPI:
     """MPPI through ``cm``'s field in observation coordinates, frozen SIZES of its domain;
-    actions within +-u_max (N or N m). ``seed``: the sampling noise's generator. Stateful per
+    actions within +-u_max (N or N m). ``seed``: the sampling noise's generator; ``dtype``: of
+    the rollouts (float32 halves a learned model's cost: 1.8 against 4.0 ms per 256-state call
+    of the pendulum's SymODEN, measured on one shared core). Stateful per
     episode (the batch's plans): call `reset(n)` first."""
 
     name = "mppi"
     needs = ("field",)
 
-    def __init__(self, cm: ControlModel, u_max, seed: int = 0, **sizes):
+    def __init__(self, cm: ControlModel, u_max, seed: int = 0, dtype=torch.float64, **sizes):
         cm.require(self.needs, "MPPI")
-        self.cm, self.domain = cm, cm.domain
+        unknown = sorted(set(sizes) - set(SIZES[cm.domain]))
+        if unknown:
+            raise ValueError(f"unknown MPPI size(s) {', '.join(unknown)}; known: "
+                             f"{', '.join(SIZES[cm.domain])}")
+        self.cm, self.domain, self.dtype = cm, cm.domain, dtype
         self.sizes = {**SIZES[cm.domain], **sizes}
         self.u_max = torch.tensor(np.broadcast_to(np.asarray(u_max, dtype=float), (cm.nu,)),
-                                  dtype=torch.float64)
+                                  dtype=dtype)
         self.gen = torch.Generator().manual_seed(seed)
         self.dt = cm.dt
         self.plan = None
         self.k = 0
 
     def reset(self, n: int) -> None:
-        self.plan = torch.zeros(n, self.sizes["horizon"], self.cm.nu, dtype=torch.float64)
+        self.plan = torch.zeros(n, self.sizes["horizon"], self.cm.nu, dtype=self.dtype)
         self.k = 0
 
     @torch.no_grad()
@@ -100,11 +106,10 @@ class MPPI:
         N, K, H, nu = U.shape
         x = x0[:, None].expand(N, K, x0.shape[-1]).reshape(N * K, -1)
         Uf = U.reshape(N * K, H, nu)
-        f = lambda t, x_: self.cm.field_x(x_, u_h)      # noqa: E731 (u_h bound per step)
-        S = torch.zeros(N * K, dtype=torch.float64)
+        S = torch.zeros(N * K, dtype=x0.dtype)
         for h in range(H):
-            u_h = Uf[:, h]
-            x = rk4_step(f, 0.0, self.dt, x)
+            u_h = Uf[:, h]                                # held over the step (zero-order hold)
+            x = rk4_step(lambda t, x_, u_h=u_h: self.cm.field_x(x_, u_h), 0.0, self.dt, x)
             w = TERMINAL if h == H - 1 else 1.0
             S = S + w * stage_cost(self.domain, x, u_h / self.u_max)
         S = torch.where(torch.isfinite(S), S, torch.full_like(S, math.inf))
@@ -124,14 +129,15 @@ class MPPI:
         N, H, nu = self.plan.shape
         K = self.sizes["samples"]
         sigma = NOISE * self.u_max
-        for it in range(self.sizes["iterations"]):
-            eps = torch.randn(N, K, H, nu, generator=self.gen, dtype=torch.float64) * sigma
+        for _ in range(self.sizes["iterations"]):
+            eps = torch.randn(N, K, H, nu, generator=self.gen, dtype=self.dtype) * sigma
             eps[:, 0] = 0.0
             U = torch.maximum(torch.minimum(self.plan[:, None] + eps, self.u_max), -self.u_max)
             S = self.rollout_cost(x0, U)
             S_min = S.min(1, keepdim=True).values
             finite = torch.isfinite(S_min[:, 0])
-            spread = (S.nan_to_num(posinf=0.0).median(1, keepdim=True).values - S_min).clamp_min(1e-9)
+            median = S.nan_to_num(posinf=0.0).median(1, keepdim=True).values
+            spread = (median - S_min).clamp_min(1e-9)
             w = torch.exp(-(S - S_min) / (TEMPERATURE * spread))
             w = torch.where(torch.isfinite(S), w, torch.zeros_like(w))
             w = w / w.sum(1, keepdim=True).clamp_min(1e-300)
@@ -141,7 +147,7 @@ class MPPI:
 
     def __call__(self, x):
         """u (N, nu) at observations x (N, obs_dim)."""
-        x = torch.as_tensor(np.asarray(x, dtype=np.float64))
+        x = torch.as_tensor(np.asarray(x, dtype=np.float64)).to(self.dtype)
         if self.plan is None or self.plan.shape[0] != x.shape[0]:
             self.reset(x.shape[0])
         r = self.sizes["replan"]
@@ -156,4 +162,4 @@ class MPPI:
                 self.plan = torch.where(ok[:, None, None], self.plan, keep)
         u = self.plan[:, self.k % r]
         self.k += 1
-        return u.numpy().copy()
+        return u.double().numpy().copy()
