@@ -4,6 +4,8 @@ LQR catch, MPPI, refusals, and the episode runner's failures."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import control as ct
 import numpy as np
 import pytest
@@ -149,6 +151,17 @@ def test_swingup_through_a_learned_models_interface_with_the_true_functions():
     truth = run_episodes(SwingUpLQR(ControlModel.truth("pendulum"), u_max=2.0), "pendulum",
                          seeds=SEEDS[:2], u_max=2.0)
     np.testing.assert_allclose(res.u, truth.u, atol=1e-6)
+
+
+def test_a_trained_symoden_swings_the_true_pendulum_up_at_u2():
+    # tests/data's SymODEN of pendulum-embed (its README: M^-1, V, g within 0.1% after beta)
+    model = models.load(Path(__file__).parent / "data" / "symoden-pendulum-embed.pt")
+    cm = ControlModel.learned(model, "pendulum")
+    ctrl = SwingUpLQR(cm, u_max=2.0)
+    truth = LQR(ControlModel.truth("pendulum"), u_max=2.0)
+    np.testing.assert_allclose(ctrl.lqr.K, truth.K, rtol=0.02)     # measured: 0.4%
+    res = run_episodes(ctrl, "pendulum", seeds=SEEDS[:3], u_max=2.0)
+    _assert_swung_up(res, 2.0)
 
 
 def test_pendulum_mppi_swings_up_at_u2():
