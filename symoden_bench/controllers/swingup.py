@@ -14,11 +14,15 @@ is the truth):
 - acrobot: Spong (1995), "The swing up control problem for the acrobot", IEEE Control Systems
   Magazine 15(1): collocated partial feedback linearization of the elbow, u = Mbar a2 + hbar
   (Mbar, hbar from the model's field: dv2/dt = a0_2 + b_2 u), with the posture loop
-  a2 = -k_p q2 - k_d q2dot, plus the energy pump -k_E (E - E_up) q2dot (for the true acrobot
-  dE/dt = q2dot u, so the pump raises E while E < E_up). ``law="lyapunov"`` instead takes the
-  paper's energy-and-posture Lyapunov function W = k_E Et^2 / 2 + k_p q2^2 / 2 + k_d q2dot^2 / 2,
+  a2 = -k_p q2 - k_d q2dot, plus the energy pump -k_E (E - E_up) dEdot/du, the model's
+  dE/dv . d(dv/dt)/du (q2dot for the true acrobot, whose dE/dt = q2dot u), so the pump raises E
+  while E < E_up. ``law="lyapunov"`` instead takes
+  Spong's energy-and-posture Lyapunov function W = k_E Et^2 / 2 + k_p q2^2 / 2 + k_d q2dot^2 / 2,
   a2 = -(q2dot + k_p q2 + k_E Et hbar) / (k_d + k_E Et Mbar), dW/dt = -q2dot^2 (measured: slower,
   no swing-up in 20 s at the gains tried).
+
+A learned energy is the true one times 1 / beta (velocity data) plus an offset: the offset
+cancels in E - E_up, and k_E acts as k_E / beta, which the saturation mostly hides.
 
 The catch: LQR (python-control's `lqr`) on the model's linearization about upright
 (`ControlModel.linearize`), with the Lyapunov function e^T S e of its Riccati solution S. Switching
@@ -51,7 +55,10 @@ PUMP_GAINS = {
 """Per domain gains of the pumping laws (units: per J s, m/s^2, 1/s^2, 1/s as each law's)."""
 
 CATCH = 3.0
-"""rho = CATCH * rho_lin: the catch region's level, in units of the unsaturated LQR's largest."""
+"""rho = CATCH * rho_lin: the catch region's level, in units of the unsaturated LQR's largest.
+Measured on the true cartpole (seeds 100-119): at 1, 16/20 swing-ups held within the 10 s (the
+catch came late); at 3, 20/20, the LQR saturating briefly at the region's edge; the pendulum
+and the acrobot, 20/20 at both."""
 LEAVE = 4.0
 """Back to pumping once e^T S e > LEAVE * rho."""
 
@@ -167,7 +174,7 @@ class EnergyPump:
 
     def _acrobot(self, q, v, a0, b):
         g = self.gains
-        E, _ = self._energy_and_dv(q, v)
+        E, dE = self._energy_and_dv(q, v)
         Et = E - self.E_up
         Mbar, hbar = 1.0 / b[:, 1, 0], -a0[:, 1] / b[:, 1, 0]   # u = Mbar q2'' + hbar
         q2, q2dot = wrap(q[:, 1].numpy()), v[:, 1].numpy()
@@ -176,9 +183,11 @@ class EnergyPump:
             den = np.where(np.abs(den) < 1e-3, 1e-3, den)
             a2 = -(q2dot + g["k_p"] * q2 + g["k_E"] * Et * hbar) / den
             return (Mbar * a2 + hbar)[:, None]
-        # PFL posture loop on the elbow plus the energy pump -k_E Et q2dot (Edot = q2dot u)
+        # PFL posture loop on the elbow plus the energy pump -k_E Et dEdot/du, dEdot/du the
+        # model's (dE/dv . d(dv/dt)/du; q2dot for the true acrobot)
+        rate = np.einsum("bi,bi->b", dE, b[:, :, 0])
         a2 = -g["k_p"] * q2 - g["k_d"] * q2dot
-        return (Mbar * a2 + hbar - g["k_E"] * Et * q2dot)[:, None]
+        return (Mbar * a2 + hbar - g["k_E"] * Et * rate)[:, None]
 
     def reset(self, n: int) -> None:
         pass
