@@ -174,7 +174,7 @@ def _damaged(out: Path) -> dict:
             for d in (out / "damaged").iterdir()} if (out / "damaged").exists() else {}
 
 
-@pytest.mark.parametrize("damage, needle", [
+DAMAGES = [
     (lambda d: (d / "metrics.json").write_text((d / "metrics.json").read_text()[:50]),
      "metrics.json does not match its SHA-256"),
     (lambda d: (d / "model.pt").write_bytes((d / "model.pt").read_bytes()[:100]),
@@ -182,18 +182,28 @@ def _damaged(out: Path) -> dict:
     (lambda d: (d / "result.json").write_text("[]"), "result.json does not hold the keys status"),
     (lambda d: (d / "result.json").write_text("{}"), "result.json does not hold the keys status"),
     (lambda d: (d / "result.json").write_text('{"status": "fini'), "result.json is not valid"),
-])
-def test_a_damaged_finished_run_is_named_set_aside_and_redone(tmp_path, damage, needle, capsys):
-    preset, out, d = _one_run_store(tmp_path)
-    first = json.loads((d / "result.json").read_text())["started"]
-    damage(d)
+]
+
+
+def test_a_damaged_finished_run_is_named_set_aside_and_redone(tmp_path, capsys):
+    """Five runs (seeds 0-4), each damaged in its own way, one sweep to repair them all."""
+    preset = sweep.load("smoke", [*ONE_RUN, "train.epochs=2", "sweep.seeds=[0, 1, 2, 3, 4]"])
+    out = tmp_path / "store"
+    s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)
+    assert s.complete and len(s.finished) == len(DAMAGES)
+    runs = [out / "runs" / spec.id for spec in preset.runs()]
+    first = {d.name: json.loads((d / "result.json").read_text())["started"] for d in runs}
+    for d, (damage, _) in zip(runs, DAMAGES):
+        damage(d)
     capsys.readouterr()
     s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)
-    assert s.complete and s.finished == [d.name] and not s.skipped
-    assert json.loads((d / "result.json").read_text())["started"] > first      # redone
-    assert runner.run_problem(d) is None
-    assert needle in _damaged(out)[d.name]                                      # kept, named
-    assert needle in capsys.readouterr().err
+    assert s.complete and sorted(s.finished) == sorted(first) and not s.skipped
+    err, aside = capsys.readouterr().err, _damaged(out)
+    for d, (_, needle) in zip(runs, DAMAGES):
+        assert json.loads((d / "result.json").read_text())["started"] > first[d.name]  # redone
+        assert runner.run_problem(d) is None
+        assert needle in aside[d.name]                                  # kept aside, named
+        assert f"damaged: {d.name}: {needle}" in err
 
 
 def test_a_run_written_before_checksums_is_checked_by_reading_its_files(tmp_path):
