@@ -109,9 +109,9 @@ def test_linearization_in_cos_sin_is_not_stabilizable_and_in_q_v_is():
 def _assert_swung_up(res, u_max):
     assert res.success.all(), res.failure
     assert np.all(res.peak_abs_u <= u_max + 1e-12)
-    # held: the last HOLD_S of the episode are upright too (the catch does not let go)
-    assert np.all(np.isfinite(res.time_to_target_s))
-    assert np.all(res.time_to_target_s + HOLD_S <= res.x.shape[1] * res.dt)
+    assert np.all(res.time_to_target_s + HOLD_S <= (res.x.shape[1] - 1) * res.dt)
+    # and still there over the episode's last HOLD_S (the catch does not let go)
+    assert res.held_to_end.all()
 
 
 def test_pendulum_swingup_lqr_pumps_at_u2():

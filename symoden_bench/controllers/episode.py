@@ -27,12 +27,14 @@ HOLD_S = 1.0
 @dataclass
 class Episodes:
     """N episodes of one controller: per episode (N,) success, time_to_target_s (NaN where not
-    reached), peak_abs_u, effort (sum u^2 dt, N^2 s or (N m)^2 s), failure ('' or why), and the
+    reached), held_to_end (upright and still over the episode's last HOLD_S too), peak_abs_u,
+    effort (sum u^2 dt, N^2 s or (N m)^2 s), failure ('' or why), and the
     recorded x (N, T + 1, obs_dim), u (N, T, nu); ms_per_step: the controller's wall time per
     batched call."""
 
     success: np.ndarray
     time_to_target_s: np.ndarray
+    held_to_end: np.ndarray
     peak_abs_u: np.ndarray
     effort: np.ndarray
     failure: list
@@ -112,7 +114,8 @@ def run_episodes(controller, domain: str, task: str = "swingup", seeds=(0,), **o
                 reached[i] = k + 1 - held + 1        # the first sample of the held window
     success = (reached >= 0) & np.array([not f for f in failure])
     ttt = np.where(reached >= 0, reached * dt, np.nan)
-    return Episodes(success=success, time_to_target_s=ttt,
+    held_to_end = success & (ok_run >= held)
+    return Episodes(success=success, time_to_target_s=ttt, held_to_end=held_to_end,
                     peak_abs_u=np.abs(u).max(axis=(1, 2)), effort=(u ** 2).sum(axis=(1, 2)) * dt,
                     failure=failure, x=x, u=u, dt=dt, ms_per_step=1e3 * wall / max(calls, 1),
                     info={"domain": domain, "task": task, "seeds": seeds, "options": options,
