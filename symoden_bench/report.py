@@ -329,6 +329,14 @@ def control_results(store: Path, records: list[dict]) -> list[dict]:
     return out
 
 
+def reference_table(store, preset) -> str:
+    """`compact_table` of the store ``store`` with every cell of ``preset`` (a `sweep.Preset`)
+    listed: the README's reference table."""
+    records = collect(store)
+    cells = [(s.config.task, s.config.model) for s in preset.runs()]
+    return compact_table(headline(aggregate(records), records), cells)
+
+
 def _table_md(headers, rows, marks=None) -> str:
     """A Markdown table; a cell marked ``best`` is bold."""
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
@@ -358,6 +366,15 @@ def _triple(ours: str, mean, ref, ratio, best: bool, finished: bool = True):
             [mark, None, "worse" if ratio is not None and ratio > 1 else None])
 
 
+def _row(lead: list, triples):
+    """One table row and its marks: the ``lead`` cells (unmarked), then each (cells, marks)."""
+    row, mark = list(lead), [None] * len(lead)
+    for c, m in triples:
+        row += c
+        mark += m
+    return row, mark
+
+
 def appendix_table(head: list[dict]):
     """(headers, rows, marks) of the appendix table: a row per task and split, per family our
     error, the paper's and their ratio."""
@@ -368,16 +385,11 @@ def appendix_table(head: list[dict]):
     for task in dict.fromkeys(r["task"] for r in head):
         for s in SPLITS:
             cells = {r["family"]: r for r in head if r["task"] == task and r["split"] == s}
-            row, mark = [task, s], [None, None]
-            for f in families:
-                r = cells.get(f)
-                if r is None:
-                    c, m = ["-", "-", "-"], [None] * 3
-                else:
-                    c, m = _triple(r["cell"], r["mean"], r["paper_mean"], r["ratio"], r["best"],
-                                   r["status"] == "finished")
-                row += c
-                mark += m
+            row, mark = _row([task, s], (
+                (["-"] * 3, [None] * 3) if f not in cells else
+                _triple(cells[f]["cell"], cells[f]["mean"], cells[f]["paper_mean"],
+                        cells[f]["ratio"], cells[f]["best"], cells[f]["status"] == "finished")
+                for f in families))
             rows.append(row)
             marks.append(mark)
     return headers, rows, marks
@@ -389,11 +401,9 @@ def tau_table_cells(taus: list[dict]):
                                                for c in ("ours", "paper", "ratio")]
     rows, marks = [], []
     for r in taus:
-        row, mark = [r["tau"], r["n_train"], r["updates"]], [None] * 3
-        for s in SPLITS:
-            c, m = _triple(r[s], r[f"{s}_mean"], r[f"paper_{s}"], r[f"{s}_ratio"], False)
-            row += c
-            mark += m
+        row, mark = _row([r["tau"], r["n_train"], r["updates"]], (
+            _triple(r[s], r[f"{s}_mean"], r[f"paper_{s}"], r[f"{s}_ratio"], False)
+            for s in SPLITS))
         rows.append(row)
         marks.append(mark)
     return headers, rows, marks
@@ -409,14 +419,11 @@ def hnn_table_cells(hnns: list[dict]):
         for s in ("train", "prediction"):
             k = f"{kind}_{s}"
             means = [r[f"{k}_mean"] for r in hnns if r[f"{k}_mean"] is not None]
-            row, mark = [kind, s], [None, None]
-            for r in hnns:
-                mean = r[f"{k}_mean"]
-                c, m = _triple(r[k], mean, r[f"{k}_paper"], r[f"{k}_ratio"],
-                               mean is not None and len(hnns) > 1 and mean == min(means),
-                               mean is not None)
-                row += c
-                mark += m
+            row, mark = _row([kind, s], (
+                _triple(r[k], r[f"{k}_mean"], r[f"{k}_paper"], r[f"{k}_ratio"],
+                        r[f"{k}_mean"] is not None and len(hnns) > 1
+                        and r[f"{k}_mean"] == min(means), r[f"{k}_mean"] is not None)
+                for r in hnns))
             rows.append(row)
             marks.append(mark)
     return headers, rows, marks

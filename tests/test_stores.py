@@ -60,7 +60,6 @@ def test_the_report_rebuilds_from_the_store_with_the_same_tables(name, tmp_path)
 
 
 def test_the_readme_shows_the_paper_stores_headline_table():
-    records = report.collect(RESULTS / "paper")
-    cells = [(s.config.task, s.config.model) for s in _preset("paper").runs()]
-    table = report.compact_table(report.headline(report.aggregate(records), records), cells)
-    assert table in (ROOT / "README.md").read_text()
+    table = report.reference_table(RESULTS / "paper", _preset("paper"))
+    assert table in (ROOT / "README.md").read_text(), \
+        "the README's reference table is stale: python docs/results/readme_table.py --write"
