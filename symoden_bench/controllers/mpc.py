@@ -34,10 +34,13 @@ SIZES = {
     "acrobot": {"samples": 512, "horizon": 40, "replan": 1, "iterations": 2},
 }
 """Per domain: samples per state, horizon (control steps of dt), replanning interval (steps),
-MPPI rounds per replan. Measured on the true model (seeds 100...): pendulum at u_max = 2, 20/20
-(horizon 1.5 s, about one small-swing period 2 pi / sqrt(15) = 1.6 s); cartpole, 9/10 (horizon
-1.2 s, replanning every 40 ms); acrobot, 6/6 with 512 samples and 2 rounds (at 256 samples and
-one round, 0/2: near upright, not held within the tolerance)."""
+MPPI rounds per replan. Measured on the true model, tuning seeds 100... then seeds 300-319:
+pendulum at u_max = 2, 20/20 and 20/20 (horizon 1.5 s, about one small-swing period
+2 pi / sqrt(15) = 1.6 s); cartpole, 9/10 (one upright but not still: |v| up to 0.61) and 20/20
+(horizon 1.2 s, replanning every 40 ms); acrobot, 6/6 and 19/20 (one not held by the 20 s) with
+512 samples and 2 rounds (at 256 samples and one round, 0/2: near upright, not held within the
+tolerance). Cost per control step on one shared core, N = 20 states: 0.27 s (pendulum),
+0.24 s (cartpole, replanning every other step), 1.6 s (acrobot)."""
 
 NOISE = 0.5
 """Sampling standard deviation, as a fraction of u_max."""
