@@ -179,7 +179,7 @@ def _check_sizes(n_train, seed):
                                       ("seed", seed, 0, MAX_SEED)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or \
                 not least <= value <= most:
-            raise ValueError(f"{label} must be an integer in {least}..{most}, got {value!r}")
+            raise ValueError(f"{label} must be an integer >= {least} and <= {most}, got {value!r}")
 
 
 def cache_key(task: Task, n_train: int, seed: int) -> str:

@@ -88,7 +88,7 @@ class TrainConfig:
                                   ("seed", 0, data.MAX_SEED)):
             v = getattr(c, name)
             if isinstance(v, bool) or not isinstance(v, int) or not least <= v <= most:
-                problems.append(f"{name} must be an integer in {least}..{most}, got {v!r}")
+                problems.append(f"{name} must be an integer >= {least} and <= {most}, got {v!r}")
         if cls.fits == "trajectory" and isinstance(c.tau, int) and c.tau >= task.points:
             problems.append(f"tau = {c.tau} needs trajectories longer than the task's "
                             f"{task.points} points (tau <= {task.points - 1})")

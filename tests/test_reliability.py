@@ -363,8 +363,8 @@ def test_simulate_raises_where_mujoco_would_reset_the_state_or_zero_the_control(
     ("arch.symoden.eps=-1", "arch.symoden.eps must be a finite number > 0"),
     ("arch.naive.hidden=[100000000]", "arch.naive.hidden must be a list of widths in 1..65536"),
     ("train.device=bogus", "device must be cpu, cuda or cuda:N, got 'bogus'"),
-    ("sweep.seeds=[100000000000000000000]", "seed must be an integer in 0..4294967295"),
-    ("sweep.n_train=[100000000]", "n_train must be an integer in 1..100000"),
+    ("sweep.seeds=[100000000000000000000]", "seed must be an integer >= 0 and <= 4294967295"),
+    ("sweep.n_train=[100000000]", "n_train must be an integer >= 1 and <= 100000"),
 ])
 def test_bad_overrides_are_refused_when_the_preset_loads(override, needle):
     with pytest.raises(sweep.PresetError, match="smoke.toml: .*" + needle.replace(".", r"\.")
@@ -381,10 +381,10 @@ def test_a_preset_that_is_not_utf8_is_named(tmp_path):
 
 @pytest.mark.parametrize("argv, needle", [
     (["data", "--task", "pendulum-qp", "--n-train", "100000000"],
-     "n_train must be an integer in 1..100000, got 100000000"),
+     "n_train must be an integer >= 1 and <= 100000, got 100000000"),
     (["data", "--task", "pendulum-qp", "--seed", "100000000000000000000"],
-     "seed must be an integer in 0..4294967295"),
-    (["run", "smoke", "--seeds", "100000000000000000000"], "seed must be an integer in 0.."),
+     "seed must be an integer >= 0 and <= 4294967295"),
+    (["run", "smoke", "--seeds", "100000000000000000000"], "seed must be an integer >= 0 and <="),
     (["run", "smoke", "--set", "train.device=bogus"], "device must be cpu, cuda or cuda:N"),
     (["run", "smoke", "--address", "ray://h:10001"], "--address is the address of a Ray cluster"),
     (["control", "--scenario", "pendulum-swingup", "--u-limit", "-1"],
