@@ -187,16 +187,18 @@ def _unscored(records, keep) -> dict:
 
 
 def _mark_best(rows: list[dict], by: tuple[str, ...]) -> None:
-    """Set ``best`` on the row of lowest ``mean`` among the rows that agree on ``by``."""
-    lowest = {}
+    """Set ``best`` on the row of lowest ``mean`` among the rows that agree on ``by`` (where at
+    least two have a mean)."""
+    lowest, scored = {}, defaultdict(int)
     for r in rows:
         r["best"] = False
         if r["mean"] is not None and math.isfinite(r["mean"]):
             k = tuple(r[b] for b in by)
+            scored[k] += 1
             if k not in lowest or r["mean"] < lowest[k]["mean"]:
                 lowest[k] = r
-    for r in lowest.values():
-        r["best"] = True
+    for k, r in lowest.items():
+        r["best"] = scored[k] > 1          # a row with one scored cell has no best
 
 
 def headline(groups: list[dict], records: list[dict] = ()) -> list[dict]:
@@ -289,8 +291,9 @@ def hnn_table(groups: list[dict], records: list[dict] = ()) -> list[dict]:
 
 def compact_table(head: list[dict], cells=()) -> str:
     """The README's table (Markdown): per task and family, test and prediction error, ours
-    beside the paper's; the lowest of each task and split in bold. ``cells``: (task, family)
-    pairs to list even without a run in ``head`` (shown as *not run yet*)."""
+    beside the paper's; the lowest of each task and split in bold; a run not in the store yet, or
+    not finished, is *not run yet*. ``cells``: (task, family) pairs to list even without a run
+    in ``head``."""
     lines = ["| task | family | test | paper | prediction | paper |", "|---|---|---|---|---|---|"]
     cell = {(r["task"], r["family"], r["split"]): r for r in head}
     pairs = dict.fromkeys([*((r["task"], r["family"]) for r in head), *cells])
@@ -304,7 +307,8 @@ def compact_table(head: list[dict], cells=()) -> str:
                 ref = paper.table_entry(tasks.get(task).paper_task, family, s)
                 out += ["*not run yet*", _fmt(ref[0] if ref else None)]
                 continue
-            ours = r["cell"] if r["status"] == "finished" else f"*{r['status']}*"
+            ours = r["cell"] if r["status"] == "finished" else \
+                "*not run yet*" if r["status"] in ("missing", "unfinished") else f"*{r['status']}*"
             out += [f"**{ours}**" if r["best"] else ours, _fmt(r["paper_mean"])]
         lines.append("| " + " | ".join(out) + " |")
     return "\n".join(lines)

@@ -56,7 +56,7 @@ def test_report_tables_and_files(store):
         ours = {h: float(row[i].strip("* ")) for i, h in enumerate(header) if h.endswith("ours")
                 and row[i].strip("* ") != "-"}
         best = [h for i, h in enumerate(header) if h.endswith("ours") and row[i].startswith("**")]
-        assert best == [min(ours, key=ours.get)], (task, split, row)
+        assert best == ([min(ours, key=ours.get)] if len(ours) > 1 else []), (task, split, row)
     assert "## Time horizon" in md and "0.579" in md and "0.098" in md
     assert "## HNN ablation" in md and "441" in md and "2.621e+04" in md
     assert (out / "figures" / "vs-paper.png").stat().st_size > 5000

@@ -13,10 +13,11 @@ from symoden_bench import models, report, store, sweep
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results"
 # store -> (preset, overrides); the paper store holds seed 0 of the appendix table
-STORES = {"hnn": ("hnn", [])}
+STORES = {"paper": ("paper", ["sweep.seeds=[0]"]), "hnn": ("hnn", []),
+          "hnn-wd0": ("hnn", ["train.weight_decay=0"])}
 # while the campaign runs, a store may still lack runs; strict: a store that becomes complete
 # fails here until its entry is removed
-IN_PROGRESS = set()
+IN_PROGRESS = {"paper"}
 
 
 def _preset(name):
