@@ -509,9 +509,10 @@ def _run_local(todo, out, workers, threads, address, summary, progress, cuda) ->
 
 def _stop(pool: ProcessPoolExecutor, grace: float = 5.0) -> None:
     """Stop the pool's workers now (SIGTERM, then SIGKILL after ``grace`` s) and wait until each
-    is gone; a run stopped this way keeps its last checkpoint. A second Ctrl-C meanwhile is
-    ignored: returning before the workers are gone would release the store's lock under them."""
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    is gone; a run stopped this way keeps its last checkpoint. A second Ctrl-C (or SIGTERM)
+    meanwhile is ignored: returning before the workers are gone would release the store's lock
+    under them."""
+    previous = {n: signal.signal(n, signal.SIG_IGN) for n in (signal.SIGINT, signal.SIGTERM)}
     try:
         procs = list((getattr(pool, "_processes", None) or {}).values())
         for p in procs:
@@ -524,7 +525,8 @@ def _stop(pool: ProcessPoolExecutor, grace: float = 5.0) -> None:
                 p.join()
         pool.shutdown(wait=True, cancel_futures=True)
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for n, handler in previous.items():
+            signal.signal(n, handler)
 
 
 _worker_lock = None     # a pool worker's shared hold on the store's .workers.lock, for its life

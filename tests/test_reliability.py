@@ -19,11 +19,14 @@ from symoden_bench import runner, sweep
 ONE_RUN = ['sweep.tasks=["pendulum-qp"]', 'sweep.models=["naive"]']
 
 
-def _children(pid: int) -> list[int]:
+def _workers(pid: int) -> list[int]:
+    """The pool workers among the children of ``pid`` (not multiprocessing's resource tracker,
+    which writes nothing and leaves when its pipe closes)."""
     try:
-        return [int(k) for k in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+        children = [int(k) for k in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
     except OSError:
         return []
+    return [k for k in children if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
 
 
 def _alive(pid: int) -> bool:
@@ -56,7 +59,7 @@ def _long_sweep(out: Path):
 def test_ctrl_c_stops_the_workers_at_once_keeps_checkpoints_and_exits_130(tmp_path):
     out = tmp_path / "store"
     proc = _long_sweep(out)
-    workers = _children(proc.pid)
+    workers = _workers(proc.pid)
     assert workers
     t0 = time.time()
     os.killpg(proc.pid, signal.SIGINT)                 # Ctrl-C: the whole process group
@@ -64,11 +67,12 @@ def test_ctrl_c_stops_the_workers_at_once_keeps_checkpoints_and_exits_130(tmp_pa
         _, err = proc.communicate(timeout=30)
     finally:
         os.killpg(proc.pid, signal.SIGKILL) if proc.poll() is None else None
-    assert time.time() - t0 < 10
+    took = time.time() - t0
+    assert took < 10, (took, err)
     assert proc.returncode == 130, err
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and "resume with: symoden-bench run smoke" in lines[0], err
-    assert not [k for k in workers if _alive(k)]
+    assert not [k for k in workers if _alive(k)], (workers, err)
     assert list(out.glob("runs/*/checkpoint.pt"))      # kept, for the resumed run
     assert not list(out.glob("runs/*/result.json"))    # and not taken for done
 
@@ -77,7 +81,7 @@ def test_ctrl_c_stops_the_workers_at_once_keeps_checkpoints_and_exits_130(tmp_pa
 def test_workers_die_with_their_sweep_and_hold_the_store_until_then(tmp_path):
     out = tmp_path / "store"
     proc = _long_sweep(out)
-    workers = _children(proc.pid)
+    workers = _workers(proc.pid)
     proc.kill()                                        # the sweep's process only, not its group
     proc.wait()
     deadline = time.time() + 10
