@@ -163,7 +163,7 @@ def run_closed_loop(system, controller, q0, v0, steps: int, dt: float, q_target,
 
 @dataclass(frozen=True)
 class Scenario:
-    """A control scenario of the paper (REFERENCE.md): the task whose model drives it, the law,
+    """A control scenario of the paper (docs/paper.md): the task whose model drives it, the law,
     the start, the target, and the tolerance (rad or m; per s) that counts as reached."""
 
     name: str

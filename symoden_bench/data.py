@@ -7,7 +7,7 @@
     >>> w = ds.train.windows(tau=3)                  # x[i] -> x[i+1..i+3]
     >>> w.x.shape                                    # (320 * 17, 4, 3)
 
-Splits (the paper's, REFERENCE.md):
+Splits (the paper's, docs/paper.md):
 - ``train``: ``n_train`` initial conditions x every control, ``task.points`` points each;
 - ``test``: ``task.n_test`` other initial conditions (their own seeded stream, the same whatever
   ``n_train``) x every control;

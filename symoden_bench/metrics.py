@@ -2,9 +2,9 @@
 against the truth (after fitting the unobservable scale beta), and errors off the training
 distribution (unseen initial conditions, unseen controls).
 
-Errors (REFERENCE.md): integrate the model from the first state of each trajectory over all its
-points; sum the squared error over the points (t0 included) and the observation's dimensions;
-report the mean and std over the trajectories.
+Errors (the paper's, docs/paper.md): integrate the model from the first state of each trajectory
+over all its points; sum the squared error over the points (t0 included) and the observation's
+dimensions; report the mean and std over the trajectories.
 """
 
 from __future__ import annotations

@@ -40,15 +40,12 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from symoden_bench import __version__
+from symoden_bench.store import StoreError, refuse_mixing
 from symoden_bench.sweep import Preset, RunSpec
 from symoden_bench.train import write_json
 
 STORE_FORMAT = 1
 TERMINAL = ("finished", "diverged")
-
-
-class StoreError(ValueError):
-    """A results folder this version cannot use (another format, or not a store at all)."""
 
 
 def cores() -> int:
@@ -308,6 +305,7 @@ def run_sweep(preset: Preset, out, *, backend: str = "local", workers: int | Non
     threads (default: cores // workers). Ray: ``address`` of a cluster, else a local one."""
     t_start = time.perf_counter()
     out = open_store(out)
+    refuse_mixing(out, preset)
     with _lock(out):
         return _run_sweep(preset, out, backend, workers, threads, address, progress, t_start)
 

@@ -229,3 +229,22 @@ def test_a_runs_peak_memory_is_its_own_not_the_workers(tmp_path):
     after = runner._peak_MiB()
     assert after < before - 300, (before, after)
     del small
+
+
+def test_a_store_of_another_preset_or_a_renamed_run_is_refused_before_any_run(tmp_path):
+    out = runner.open_store(tmp_path / "s")
+    info = json.loads((out / "store.json").read_text())
+    info["sweeps"].append({"preset": "tau", "runs": []})
+    (out / "store.json").write_text(json.dumps(info))
+    with pytest.raises(runner.StoreError, match=r"holds runs of preset 'tau', not 'smoke'"):
+        runner.run_sweep(sweep.load("smoke"), out, progress=False)
+    assert not list((out / "runs").iterdir())
+    info["sweeps"] = []
+    (out / "store.json").write_text(json.dumps(info))
+    spec = sweep.load("smoke").runs()[0]
+    d = out / "runs" / (spec.id[:-8] + "00000000")         # the folder of another hash
+    d.mkdir()
+    (d / "spec.json").write_text(json.dumps(spec.to_dict()))
+    with pytest.raises(runner.StoreError, match="not the folder's name"):
+        runner.run_sweep(sweep.load("smoke"), out, progress=False)
+    assert [p.name for p in (out / "runs").iterdir()] == [d.name]

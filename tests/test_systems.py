@@ -28,7 +28,7 @@ def test_registry_names_and_unknown():
 
 
 def test_parameters_are_the_papers():
-    """REFERENCE.md: the parameters behind the paper's numbers, read off the compiled MJCF."""
+    """docs/paper.md: the parameters behind the paper's numbers, read off the compiled MJCF."""
     p = systems.load("pendulum")
     assert (p.m, p.l_c, p.gravity) == (1.0, 0.5, 10.0)
     assert p.mass_matrix(np.zeros((1, 1)))[0, 0, 0] == pytest.approx(1 / 3, abs=1e-15)

@@ -10,7 +10,7 @@ import re
 import statistics
 from pathlib import Path
 
-# the paper's appendix table, task 2: train / test / prediction (../shared/REFERENCE.md)
+# the paper's appendix table, task 2: train / test / prediction (docs/paper.md)
 PAPER = {"symoden": "0.067 / 0.052 / 0.20", "unstructured": "1.76 / 1.41 / 3.69",
          "geometric": "0.59 / 0.49 / 14.31", "naive": "2.31 / 2.18 / 317.21"}
 LABEL = {"symoden": "SymODEN", "unstructured": "unstructured", "geometric": "geometric",

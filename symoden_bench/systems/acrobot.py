@@ -1,17 +1,17 @@
 """The acrobot of tasks 4 and 6 (``mjcf/acrobot.xml``, ``mjcf/acrobot-fa.xml``): gymnasium's
 ``AcrobotEnv`` with its "book" dynamics (the equations of its ``_dsdt``).
 
-| symbol  | meaning                                      | value (REFERENCE.md) |
-|---------|----------------------------------------------|----------------------|
-| q1      | shoulder angle from hanging down, rad        |                      |
-| q2      | elbow angle, relative to link 1, rad         |                      |
-| u[0]    | torque on the elbow, N m                     |                      |
-| u[1]    | torque on the shoulder, N m (``acrobot-fa`` only) |                 |
-| m1, m2  | link masses, kg                              | 1, 1                 |
-| l1      | length of link 1, m                          | 1                    |
-| lc1, lc2| joint to centre of mass, m                   | 0.5, 0.5             |
-| I1, I2  | inertia about the centres of mass, kg m^2    | 1, 1                 |
-| g       | gravity, m/s^2                               | 9.8                  |
+| symbol  | meaning                                      | value (docs/paper.md) |
+|---------|----------------------------------------------|-----------------------|
+| q1      | shoulder angle from hanging down, rad        |                       |
+| q2      | elbow angle, relative to link 1, rad         |                       |
+| u[0]    | torque on the elbow, N m                     |                       |
+| u[1]    | torque on the shoulder, N m (``acrobot-fa`` only) |                  |
+| m1, m2  | link masses, kg                              | 1, 1                  |
+| l1      | length of link 1, m                          | 1                     |
+| lc1, lc2| joint to centre of mass, m                   | 0.5, 0.5              |
+| I1, I2  | inertia about the centres of mass, kg m^2    | 1, 1                  |
+| g       | gravity, m/s^2                               | 9.8                   |
 
 M11 = I1 + I2 + m1 lc1^2 + m2 (l1^2 + lc2^2 + 2 l1 lc2 cos q2), M12 = I2 + m2 (lc2^2 + l1 lc2 cos q2),
 M22 = I2 + m2 lc2^2; V = g [(m1 lc1 + m2 l1)(1 - cos q1) + m2 lc2 (1 - cos(q1 + q2))].

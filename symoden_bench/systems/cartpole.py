@@ -1,17 +1,17 @@
 """The cartpole of tasks 3 and 5 (``mjcf/cartpole.xml``, ``mjcf/cartpole-fa.xml``): the
 Barto-Sutton cart-pole of gymnasium's ``CartPoleEnv``, with the masses of the SymODEN paper.
 
-| symbol | meaning                                 | value (REFERENCE.md) |
-|--------|-----------------------------------------|----------------------|
-| x      | cart position, m                        |                      |
-| phi    | pole angle from upright, rad; > 0 leans toward +x |            |
-| u[0]   | horizontal force on the cart, N         |                      |
-| u[1]   | torque on the pole hinge, N m (``cartpole-fa`` only) |         |
-| m_c    | cart mass, kg                           | 0.5                  |
-| m_p    | pole mass, kg                           | 0.5                  |
-| l      | hinge to the pole's centre of mass, m   | 0.5 (rod of 1 m)     |
-| I_c    | pole inertia about its centre, kg m^2   | m_p (2 l)^2 / 12     |
-| g      | gravity, m/s^2                          | 9.8                  |
+| symbol | meaning                                 | value (docs/paper.md) |
+|--------|-----------------------------------------|-----------------------|
+| x      | cart position, m                        |                       |
+| phi    | pole angle from upright, rad; > 0 leans toward +x |             |
+| u[0]   | horizontal force on the cart, N         |                       |
+| u[1]   | torque on the pole hinge, N m (``cartpole-fa`` only) |          |
+| m_c    | cart mass, kg                           | 0.5                   |
+| m_p    | pole mass, kg                           | 0.5                   |
+| l      | hinge to the pole's centre of mass, m   | 0.5 (rod of 1 m)      |
+| I_c    | pole inertia about its centre, kg m^2   | m_p (2 l)^2 / 12      |
+| g      | gravity, m/s^2                          | 9.8                   |
 
 M(q) = [[m_c + m_p, m_p l cos phi], [m_p l cos phi, I_c + m_p l^2]],
 V(q) = m_p g l (1 + cos phi) (zero with the pole hanging down).

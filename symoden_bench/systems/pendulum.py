@@ -1,13 +1,13 @@
 """The pendulum of tasks 1 and 2 (``mjcf/pendulum.xml``).
 
-| symbol | meaning                        | value (REFERENCE.md) |
-|--------|--------------------------------|----------------------|
-| q      | angle from hanging down, rad   |                      |
-| u      | torque at the pivot, N m       |                      |
-| m      | mass, kg                       | 1                    |
-| l_c    | pivot to centre of mass, m     | 0.5 (rod of 1 m)     |
-| I_c    | inertia about the centre, kg m^2 | 1/12               |
-| g      | gravity, m/s^2                 | 10                   |
+| symbol | meaning                        | value (docs/paper.md) |
+|--------|--------------------------------|-----------------------|
+| q      | angle from hanging down, rad   |                       |
+| u      | torque at the pivot, N m       |                       |
+| m      | mass, kg                       | 1                     |
+| l_c    | pivot to centre of mass, m     | 0.5 (rod of 1 m)      |
+| I_c    | inertia about the centre, kg m^2 | 1/12                |
+| g      | gravity, m/s^2                 | 10                    |
 
 M = I_c + m l_c^2 = 1/3, V = m g l_c (1 - cos q) = 5 (1 - cos q), g(q) = 1,
 so q'' = -15 sin q + 3 u and H = 1.5 p^2 + 5 (1 - cos q).

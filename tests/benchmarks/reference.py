@@ -2,7 +2,7 @@
 public code computes them, written by us as the yardstick for the fast path. Only the benchmarks
 and their equivalence tests use it.
 
-What makes it the reference (Zhong et al.'s code, as REFERENCE.md describes it):
+What makes it the reference (Zhong et al.'s public code, as docs/paper.md describes it):
 
 - dH/d(y, p) by ``torch.autograd.grad(H.sum(), (y, p), create_graph=True)``, H evaluated at the
   node (y, p) with M^-1 computed a second time from y;
