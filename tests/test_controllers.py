@@ -15,7 +15,7 @@ from symoden_bench import models, tasks
 from symoden_bench.controllers import (HOLD_S, LQR, TILT_TOL, ControlModel, ModelLacks, MPPI,
                                        SwingUpLQR, TaskMismatch, run_episodes)
 from symoden_bench.controllers.swingup import LQR_WEIGHTS
-from symoden_bench.field import Geometry
+from tests.test_models import true_symoden
 
 SEEDS = range(5)
 
@@ -26,23 +26,6 @@ def _one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
-
-
-class _Fn(torch.nn.Module):
-    def __init__(self, fn):
-        super().__init__()
-        self.fn = fn
-
-    def forward(self, y):
-        return self.fn(y)
-
-
-def _true_symoden(task):
-    """A SymODEN whose M^-1, V and g are the true ones: a 'learned' model equal to the truth."""
-    s, G = task.sys, Geometry.of(task)
-    return models.SymODEN(G, M_inv_fn=_Fn(lambda y: s.inverse_mass_matrix(G.q_of(y))),
-                          V_fn=_Fn(lambda y: s.potential(G.q_of(y))),
-                          g_fn=_Fn(lambda y: s.input_matrix(G.q_of(y)).reshape(len(y), -1)))
 
 
 def _hand_linearization(domain):
@@ -68,7 +51,7 @@ def _hand_linearization(domain):
 @pytest.mark.parametrize("source", ["truth", "symoden-with-true-functions"])
 def test_lqr_from_autograd_jacobians_is_the_analytic_lqr(domain, source):
     cm = (ControlModel.truth(domain) if source == "truth" else
-          ControlModel.learned(_true_symoden(tasks.get(ControlModel.truth(domain).task.name)),
+          ControlModel.learned(true_symoden(tasks.get(ControlModel.truth(domain).task.name)),
                                domain))
     lqr = LQR(cm, u_max=10.0)
     A, B = _hand_linearization(domain)
@@ -144,7 +127,7 @@ def test_acrobot_swingup_lqr():
 def test_swingup_through_a_learned_models_interface_with_the_true_functions():
     # the learned path (H from the model, the field's control gain, Jacobians through the
     # observation) with a perfect model does what the truth does
-    cm = ControlModel.learned(_true_symoden(tasks.get("pendulum-embed")), "pendulum")
+    cm = ControlModel.learned(true_symoden(tasks.get("pendulum-embed")), "pendulum")
     assert cm.capabilities == {"field", "energy"}
     res = run_episodes(SwingUpLQR(cm, u_max=2.0), "pendulum", seeds=SEEDS[:2], u_max=2.0)
     _assert_swung_up(res, 2.0)
