@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from symoden_bench import control, models, tasks
-from tests.test_models import true_symoden
+from tests.truth import true_symoden
 
 CHECKPOINT = Path(__file__).parent / "data" / "symoden-pendulum-embed.pt"
 

@@ -15,7 +15,7 @@ from symoden_bench import models, tasks
 from symoden_bench.controllers import (HOLD_S, LQR, TILT_TOL, ControlModel, ModelLacks, MPPI,
                                        SwingUpLQR, TaskMismatch, run_episodes)
 from symoden_bench.controllers.swingup import LQR_WEIGHTS
-from tests.test_models import true_symoden
+from tests.truth import true_symoden
 
 SEEDS = range(5)
 

@@ -9,9 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from symoden_bench import models, tasks
-from symoden_bench.field import Geometry
 from symoden_bench.nn import MLP, PositiveDefinite, set_compute_dtype
 from symoden_bench.solvers import odeint
+from tests.truth import true_symoden
 
 # The paper's appendix A: parameters in millions, by paper task and family
 PAPER_PARAMS = {
@@ -29,24 +29,6 @@ def test_parameter_counts_are_the_papers(name):
         n = models.build(family, task).n_params
         # the paper rounds to 0.01M: within 2%, or within its rounding for the small models
         assert abs(n / 1e6 - millions) <= max(0.02 * millions, 0.005), (family, n)
-
-
-class _Fn(torch.nn.Module):
-    def __init__(self, fn):
-        super().__init__()
-        self.fn = fn
-
-    def forward(self, y):
-        return self.fn(y)
-
-
-def true_symoden(task):
-    """SymODEN whose networks are replaced by the system's analytic M^-1, V and g."""
-    s, G = task.sys, Geometry.of(task)
-    q_of = G.q_of
-    return models.SymODEN(G, M_inv_fn=_Fn(lambda y: s.inverse_mass_matrix(q_of(y))),
-                          V_fn=_Fn(lambda y: s.potential(q_of(y))),
-                          g_fn=_Fn(lambda y: s.input_matrix(q_of(y)).reshape(len(y), -1))).double()
 
 
 def true_rate(task, q, v, u):

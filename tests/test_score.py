@@ -65,4 +65,5 @@ def test_external_predictions_join_the_report(tmp_path):
     rows = json.loads((out / "results.json").read_text())["runs"]
     assert [r["family"] for r in rows] == ["mine"] and rows[0]["external"]
     assert rows[0]["test_mean"] == pytest.approx(20 * 3 * 1e-4)
-    assert "| mine |" in (out / "report.md").read_text() or "mine" in (out / "report.md").read_text()
+    table = (out / "report.md").read_text().split("## The appendix table")[1].split("## ")[0]
+    assert "mine ours" in table and "| 0.006 |" in table     # its test cell: 20 x 3 x 1e-4

@@ -13,7 +13,7 @@ from symoden_bench import data, metrics, models, tasks
 from symoden_bench.cli import main
 from symoden_bench.nn import MLP
 from symoden_bench.train import Diverged, TrainConfig, load_run, train
-from tests.test_models import true_symoden
+from tests.truth import true_symoden
 
 # Learning on a small pendulum set (16 initial conditions, full-batch Adam at lr 3e-3, narrow
 # networks so that the test takes seconds): the trained model's test error must be at most
