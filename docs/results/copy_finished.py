@@ -5,7 +5,8 @@ checkpoints, and rewrite the committed store's report.
 
 The campaign trains into a store outside the work tree (its checkpoints resume there); this
 copies store.json and every run whose result.json is finished or diverged, leaving out
-checkpoint.pt and the lock. Runs already in the target are left as they are.
+checkpoint.pt and the lock. Runs already in the target keep their files and gain those the
+source wrote later (a preset's control stage runs after the sweep's last training).
 """
 
 import json
@@ -26,11 +27,19 @@ def copy_finished(src: Path, dst: Path) -> list[str]:
             status = json.loads((d / "result.json").read_text())["status"]
         except (OSError, ValueError, KeyError):
             continue
-        if status in store.TERMINAL and not (dst / "runs" / d.name).exists():
+        if status not in store.TERMINAL:
+            continue
+        target = dst / "runs" / d.name
+        if not target.exists():
             tmp = dst / "runs" / f".{d.name}.partial"
             shutil.copytree(d, tmp, ignore=shutil.ignore_patterns(*SKIP), dirs_exist_ok=True)
-            tmp.rename(dst / "runs" / d.name)
+            tmp.rename(target)
             copied.append(d.name)
+        else:        # files written after the run finished: the sweep's control stage
+            for f in sorted(d.iterdir()):
+                if f.is_file() and f.name not in SKIP and not (target / f.name).exists():
+                    shutil.copy2(f, target / f.name)
+                    copied.append(f"{d.name}/{f.name}")
     shutil.copy2(src / "store.json", dst / "store.json")
     return copied
 
