@@ -35,13 +35,6 @@ from symoden_bench.data import SPLITS
 _FAMILY_ORDER = ("naive", "geometric", "unstructured", "symoden", "hnn")
 
 
-def _read(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        return None
-
-
 def collect(store) -> list[dict]:
     """One record per run folder of the store: its settings, status and scores. A run without
     result.json (running, or interrupted) is listed as ``unfinished``, never scored."""
@@ -50,8 +43,8 @@ def collect(store) -> list[dict]:
     for d in sorted((store / "runs").iterdir()):
         if not d.is_dir():
             continue
-        spec = _read(d / "spec.json") or {}
-        result = _read(d / "result.json")
+        spec = store_.read_json(d / "spec.json") or {}
+        result = store_.read_json(d / "result.json")
         cfg = spec.get("config", {})
         external = spec.get("external")
         rec = {"id": d.name, "task": cfg.get("task") or (external or {}).get("task"),
@@ -63,14 +56,15 @@ def collect(store) -> list[dict]:
                "wall_s": (result or {}).get("wall_s"),
                "peak_rss_MiB": (result or {}).get("peak_rss_MiB"),
                "train_wall_s": (result or {}).get("train_wall_s")}
-        meta = _read(d / "config.json") or {}
+        meta = store_.read_json(d / "config.json") or {}
         rec.update(updates=meta.get("updates"), n_params=meta.get("n_params"),
                    device=meta.get("device"), threads=meta.get("threads"))
-        if cfg and not external and store_.run_id_of(spec) != d.name:
-            rec.update(status="mismatched", reason=f"spec.json is run {store_.run_id_of(spec)}")
-            print(f"warning: {d / 'spec.json'}: its run's id is {store_.run_id_of(spec)}, not "
-                  f"the folder's name; the run is reported as mismatched", file=sys.stderr)
-        m = _read(d / "metrics.json") if rec["status"] == "finished" else None
+        run_id = store_.run_id_of(spec) if cfg and not external else d.name
+        if run_id != d.name:
+            rec.update(status="mismatched", reason=f"spec.json is run {run_id}")
+            print(f"warning: {d / 'spec.json'}: its run's id is {run_id}, not the folder's "
+                  f"name; the run is reported as mismatched", file=sys.stderr)
+        m = store_.read_json(d / "metrics.json") if rec["status"] == "finished" else None
         if rec["status"] == "finished" and spec.get(
                 "evaluate", True) and not _complete_metrics(m):
             rec.update(status="damaged", reason="metrics.json missing or unreadable")
@@ -88,7 +82,7 @@ def collect(store) -> list[dict]:
             if "learned" in m:
                 for k in ("beta", "M_inv_rel_error", "V_rel_error", "g_rel_error"):
                     rec[k] = m["learned"][k]
-            rec["_metrics"] = d / "metrics.json"
+            rec["_metrics"] = m          # read once; the figures use it
         records.append(rec)
     present = {r["id"] for r in records}
     for run_id in _listed_runs(store):
@@ -105,7 +99,7 @@ def _complete_metrics(m) -> bool:
 
 def _listed_runs(store: Path) -> list[str]:
     """Every run id the store's sweeps listed, in order, once."""
-    info = _read(store / "store.json") or {}
+    info = store_.read_json(store / "store.json") or {}
     return list(dict.fromkeys(i for sw in info.get("sweeps", []) for i in sw.get("runs", [])))
 
 
@@ -322,7 +316,7 @@ def control_results(store: Path, records: list[dict]) -> list[dict]:
     for r in records:
         d = store / "runs" / r["id"]
         for f in sorted(d.glob("control-*.json")):
-            res = _read(f) or {}
+            res = store_.read_json(f) or {}
             scenario = f.stem[len("control-"):]
             videos = sorted(p for p in d.iterdir()
                             if p.suffix in (".mp4", ".gif") and p.stem == scenario)
@@ -445,11 +439,11 @@ def _figures(records, groups, fig_dir: Path) -> list[tuple[str, Path]]:
                                                              row["n_train"], row["tau"],
                                                              row["updates"]))
             rec = next(r for r in records if r["id"] == g["runs"][0])
-            by_task[row["task"]][row["family"]] = json.loads(rec["_metrics"].read_text())
+            by_task[row["task"]][row["family"]] = rec["_metrics"]
     for g in groups:                         # the HNN ablation's tasks, as its figure has them
         if g["task"] in paper.HNN_TASKS.values() and g["family"] not in by_task[g["task"]]:
             rec = next(r for r in records if r["id"] == g["runs"][0])
-            by_task[g["task"]][g["family"]] = json.loads(rec["_metrics"].read_text())
+            by_task[g["task"]][g["family"]] = rec["_metrics"]
     for task, curves in by_task.items():
         p = plots.task_curves_figure(tasks.get(task).id if task in tasks.names(True) else task,
                                      curves, fig_dir / f"{task}-curves.png")
@@ -505,9 +499,9 @@ def write(store, out_dir=None) -> Path:
         figures.insert(0, ("Ours against the paper's, every cell of the appendix table (log-log; "
                            "below the diagonal ours is lower)",
                            plots.paper_figure(scored, out / "figures" / "vs-paper.png")))
-    prov = next((_read(store / "runs" / r["id"] / "provenance.json") for r in records
+    prov = next((store_.read_json(store / "runs" / r["id"] / "provenance.json") for r in records
                  if (store / "runs" / r["id"] / "provenance.json").exists()), None) or {}
-    info = _read(store / "store.json") or {}
+    info = store_.read_json(store / "store.json") or {}
 
     # every number, machine-readable
     public = [{k: (str(v) if isinstance(v, Path) else v) for k, v in r.items()

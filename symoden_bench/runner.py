@@ -40,12 +40,11 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from symoden_bench import __version__
-from symoden_bench.store import StoreError, refuse_mixing
+from symoden_bench.store import TERMINAL, StoreError, refuse_mixing
 from symoden_bench.sweep import Preset, RunSpec
 from symoden_bench.train import write_json
 
 STORE_FORMAT = 1
-TERMINAL = ("finished", "diverged")
 
 
 def cores() -> int:

@@ -42,7 +42,8 @@ class Check:
         return not (self.mismatched or self.extra)
 
 
-def _json(path: Path):
+def read_json(path: Path):
+    """The parsed JSON file ``path``, or None where it is missing or not valid JSON."""
     try:
         return json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
@@ -62,18 +63,20 @@ def refuse_mixing(out, preset: Preset) -> None:
     folder whose ``spec.json`` is not the run its name says (a hash mismatch): nothing is mixed
     silently."""
     out = Path(out)
-    info = _json(out / "store.json") or {}
+    info = read_json(out / "store.json") or {}
     others = sorted({s.get("preset") for s in info.get("sweeps", [])} - {preset.name, None})
     if others:
         raise StoreError(f"{out} holds runs of preset {', '.join(map(repr, others))}, not "
                          f"{preset.name!r}; use another --out for this preset")
     runs = out / "runs"
     for d in sorted(runs.iterdir()) if runs.is_dir() else ():
-        spec = _json(d / "spec.json")
-        if d.is_dir() and spec is not None and run_id_of(spec) not in (d.name, None) \
-                and "external" not in spec:
-            raise StoreError(f"{d / 'spec.json'}: its run's id is {run_id_of(spec)}, not the "
-                             f"folder's name; move the folder out of {runs} or restore its spec")
+        spec = read_json(d / "spec.json")
+        if not d.is_dir() or spec is None or "external" in spec:
+            continue
+        run_id = run_id_of(spec)
+        if run_id not in (d.name, None):
+            raise StoreError(f"{d / 'spec.json'}: its run's id is {run_id}, not the folder's "
+                             f"name; move the folder out of {runs} or restore its spec")
 
 
 def check(out, preset: Preset) -> Check:
@@ -87,9 +90,9 @@ def check(out, preset: Preset) -> Check:
         d = runs / run_id
         if not d.is_dir():
             c.missing.append(run_id)
-        elif _json(d / "spec.json") != spec:
+        elif read_json(d / "spec.json") != spec:
             c.mismatched.append(run_id)
-        elif (_json(d / "result.json") or {}).get("status") not in TERMINAL:
+        elif (read_json(d / "result.json") or {}).get("status") not in TERMINAL:
             c.unfinished.append(run_id)
         else:
             c.done.append(run_id)

@@ -9,7 +9,6 @@ checkpoint.pt and the lock. Runs already in the target keep their files and gain
 source wrote later (a preset's control stage runs after the sweep's last training).
 """
 
-import json
 import shutil
 import sys
 from pathlib import Path
@@ -23,11 +22,7 @@ def copy_finished(src: Path, dst: Path) -> list[str]:
     copied = []
     (dst / "runs").mkdir(parents=True, exist_ok=True)
     for d in sorted((src / "runs").iterdir()):
-        try:
-            status = json.loads((d / "result.json").read_text())["status"]
-        except (OSError, ValueError, KeyError):
-            continue
-        if status not in store.TERMINAL:
+        if (store.read_json(d / "result.json") or {}).get("status") not in store.TERMINAL:
             continue
         target = dst / "runs" / d.name
         if not target.exists():
