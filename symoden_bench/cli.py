@@ -107,7 +107,7 @@ def _claim_run_folder(out, c, *, resume: bool, force: bool) -> str | None:
     import json
     from pathlib import Path
 
-    from symoden_bench.train import RUN_FILES, TrainConfig, is_run_file
+    from symoden_bench.train import TrainConfig, is_run_file
 
     out = Path(out)
     if not out.exists() or not any(out.iterdir()):

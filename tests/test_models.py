@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from symoden_bench import models, tasks
 from symoden_bench.nn import MLP, PositiveDefinite, set_compute_dtype
 from symoden_bench.solvers import odeint
-from tests.truth import true_symoden
+from tests.truth import Fn, true_symoden
 
 # The paper's appendix A: parameters in millions, by paper task and family
 PAPER_PARAMS = {
@@ -152,7 +152,7 @@ def _hide_closed_forms(model):
     falls back to autograd (create_graph) for the input derivatives."""
     for name, child in list(model.named_children()):
         if hasattr(child, "linearize"):
-            setattr(model, name, _Fn(child))
+            setattr(model, name, Fn(child))
     return model
 
 
