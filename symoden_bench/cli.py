@@ -107,7 +107,8 @@ def _claim_run_folder(out, c, *, resume: bool, force: bool) -> str | None:
     import json
     from pathlib import Path
 
-    from symoden_bench.train import TrainConfig, is_run_file
+    from symoden_bench.store import is_run_file, training_status
+    from symoden_bench.train import TrainConfig
 
     out = Path(out)
     if not out.exists() or not any(out.iterdir()):
@@ -126,11 +127,7 @@ def _claim_run_folder(out, c, *, resume: bool, force: bool) -> str | None:
                              f"--force to replace the run in {out}") from None
         stored = None
     ours = dataclasses.asdict(c)
-    try:
-        status = json.loads((out / "status.json").read_text()).get("status")
-    except (OSError, ValueError, AttributeError):
-        status = None
-    done = status == "finished" and (out / "model.pt").exists()
+    done = training_status(out) == "finished" and (out / "model.pt").exists()
     if stored is not None and stored != ours:
         if not force:
             differ = sorted(k for k in ours if stored.get(k) != ours[k])
@@ -331,14 +328,12 @@ def _field(spec: str):
 def _score(args) -> int:
     import json
 
-    from symoden_bench import runner, score, tasks
-    from symoden_bench._io import check_name, inside
-    from symoden_bench.train import write_json
+    from symoden_bench import score, store, tasks
+    from symoden_bench._io import check_name
 
     task = tasks.get(args.task)
     check_name(args.name, "--name")
-    run_id = f"{task.name}.{args.name}.n{args.n_train}.external"
-    store = runner.open_store(args.results) if args.results else None    # refused before work
+    out = store.open_store(args.results) if args.results else None    # refused before work
     if args.predictions:
         m = score.score_predictions(args.predictions, task, args.n_train, args.data_seed)
         source = str(args.predictions)
@@ -348,18 +343,10 @@ def _score(args) -> int:
     score.check_finite(m, f"{args.name} ({source})")
     print(f"{args.name} on {m['dataset']['dataset']} ({source}):")
     _print_metrics(m)
-    if store is not None:
-        d = inside(store / "runs", store / "runs" / run_id)
-        d.mkdir(parents=True, exist_ok=True)
-        write_json(d / "spec.json", {"external": {"name": args.name, "task": task.name,
-                                                   "source": source},
-                                     "config": {"task": task.name, "model": args.name,
-                                                "n_train": args.n_train,
-                                                "data_seed": args.data_seed, "seed": 0}})
-        write_json(d / "metrics.json", m)
-        write_json(d / "result.json", {"id": run_id, "status": "finished", "files": {
-            name: runner.file_sha256(d / name) for name in ("spec.json", "metrics.json")}})
-        print(f"  added to {store} as {run_id}: 'symoden-bench report {store}' shows it")
+    if out is not None:
+        d = store.add_external(out, name=args.name, task=task.name, n_train=args.n_train,
+                               data_seed=args.data_seed, source=source, metrics=m)
+        print(f"  added to {out} as {d.name}: 'symoden-bench report {out}' shows it")
     else:
         print(json.dumps({k: m[k] for k in ("train", "test", "prediction")}))
     return 0

@@ -11,7 +11,10 @@ from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
 
-import torch
+
+def cores() -> int:
+    """The CPU cores this process may run on (its affinity, where the OS has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
 @lru_cache(maxsize=1)
@@ -59,6 +62,7 @@ def dependencies() -> dict:
 def machine(device: str = "cpu") -> dict:
     """The machine a run ran on: platform, CPU, cores, device (with the GPU's name), threads,
     and torch's determinism settings."""
+    import torch
     cpu = platform.processor()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -67,10 +71,8 @@ def machine(device: str = "cpu") -> dict:
                 break
     except OSError:
         pass
-    out = {"platform": platform.platform(), "cpu": cpu,
-           "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-           else os.cpu_count(),
-           "device": device, "torch_threads": torch.get_num_threads(),
+    out = {"platform": platform.platform(), "cpu": cpu, "cores": cores(), "device": device,
+           "torch_threads": torch.get_num_threads(),
            "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),
            "float32_matmul_precision": torch.get_float32_matmul_precision()}
     if device.startswith("cuda") and torch.cuda.is_available():

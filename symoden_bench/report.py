@@ -22,54 +22,40 @@ import html
 import math
 import os
 import re
-import sys
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
-from symoden_bench import paper, plots, runner, tasks
+from symoden_bench import paper, plots, tasks
 from symoden_bench import store as store_
+from symoden_bench._io import write_json
 from symoden_bench.data import SPLITS
+
 _FAMILY_ORDER = ("naive", "geometric", "unstructured", "symoden", "hnn")
 
 
 def collect(store) -> list[dict]:
     """One record per run folder of the store: its settings, status and scores. A run without
-    result.json (running, or interrupted) is listed as ``unfinished``, never scored."""
-    store = runner.open_store(store, create=False)
+    result.json (running, or interrupted) is listed as ``unfinished``, never scored; one whose
+    spec.json is not its folder's run as ``mismatched``, one with a damaged file as ``damaged``
+    (`symoden_bench.store.read_run`)."""
+    store = store_.open_store(store, create=False)
     records = []
-    for d in sorted((store / "runs").iterdir()):
-        if not d.is_dir():
-            continue
-        spec = store_.read_json(d / "spec.json") or {}
-        result = store_.read_json(d / "result.json")
-        cfg = spec.get("config", {})
-        external = spec.get("external")
-        rec = {"id": d.name, "task": cfg.get("task") or (external or {}).get("task"),
+    for d in store_.run_dirs(store):
+        run = store_.read_run(d)
+        cfg, external, result = run.spec.get("config", {}), run.external, run.result or {}
+        rec = {"id": run.id, "task": cfg.get("task") or (external or {}).get("task"),
                "family": cfg.get("model") or (external or {}).get("name"),
                "external": bool(external), "n_train": cfg.get("n_train", 64),
                "tau": cfg.get("tau"), "seed": cfg.get("seed", 0), "epochs": cfg.get("epochs"),
-               "status": result["status"] if result else "unfinished",
-               "reason": (result or {}).get("reason", ""),
-               "wall_s": (result or {}).get("wall_s"),
-               "peak_rss_MiB": (result or {}).get("peak_rss_MiB"),
-               "train_wall_s": (result or {}).get("train_wall_s")}
-        meta = store_.read_json(d / "config.json") or {}
+               "status": run.status, "reason": run.reason, "wall_s": result.get("wall_s"),
+               "peak_rss_MiB": result.get("peak_rss_MiB"),
+               "train_wall_s": result.get("train_wall_s")}
+        meta = run.config
         rec.update(updates=meta.get("updates"), n_params=meta.get("n_params"),
                    device=meta.get("device"), threads=meta.get("threads"))
-        run_id = store_.run_id_of(spec) if cfg and not external else d.name
-        if run_id != d.name:
-            rec.update(status="mismatched", reason=f"spec.json is run {run_id}")
-            print(f"warning: {d / 'spec.json'}: its run's id is {run_id}, not the folder's "
-                  f"name; the run is reported as mismatched", file=sys.stderr)
-        m = store_.read_json(d / "metrics.json") if rec["status"] == "finished" else None
-        if rec["status"] == "finished" and spec.get(
-                "evaluate", True) and not _complete_metrics(m):
-            rec.update(status="damaged", reason="metrics.json missing or unreadable")
-            print(f"warning: {d / 'metrics.json'}: missing or unreadable; the run is reported "
-                  f"as damaged (rerun the sweep to redo it)", file=sys.stderr)
-            m = None
+        m = run.metrics
         if m:
             for s in SPLITS:
                 rec[f"{s}_mean"], rec[f"{s}_std"] = m[s]["mean"], m[s]["std"]
@@ -84,22 +70,10 @@ def collect(store) -> list[dict]:
             rec["_metrics"] = m          # read once; the figures use it
         records.append(rec)
     present = {r["id"] for r in records}
-    for run_id in _listed_runs(store):
+    for run_id in store_.listed_runs(store):
         if run_id not in present:
             records.append(_missing(run_id))
     return records
-
-
-def _complete_metrics(m) -> bool:
-    return isinstance(m, dict) and all(
-        isinstance(m.get(s), dict) and isinstance(m[s].get("mean"), (int, float))
-        for s in SPLITS)
-
-
-def _listed_runs(store: Path) -> list[str]:
-    """Every run id the store's sweeps listed, in order, once."""
-    info = store_.read_json(store / "store.json") or {}
-    return list(dict.fromkeys(i for sw in info.get("sweeps", []) for i in sw.get("runs", [])))
 
 
 def _missing(run_id: str) -> dict:
@@ -307,25 +281,6 @@ def compact_table(head: list[dict], cells=()) -> str:
     return "\n".join(lines)
 
 
-def control_results(store: Path, records: list[dict]) -> list[dict]:
-    """The closed-loop control results (``control-SCENARIO.json``, written by ``symoden-bench
-    control --run`` or a preset's [control]), their plots and videos (``*.mp4``, ``*.gif``)
-    found in the store's run folders."""
-    out = []
-    for r in records:
-        d = store / "runs" / r["id"]
-        for f in sorted(d.glob("control-*.json")):
-            res = store_.read_json(f) or {}
-            scenario = f.stem[len("control-"):]
-            videos = sorted(p for p in d.iterdir()
-                            if p.suffix in (".mp4", ".gif") and p.stem == scenario)
-            plot = d / f"control-{scenario}.png"
-            out.append({"run": r["id"], "scenario": scenario, **res,
-                        "videos": [str(v.relative_to(store)) for v in videos],
-                        "plot": str(plot.relative_to(store)) if plot.exists() else None})
-    return out
-
-
 def reference_table(store, preset) -> str:
     """`compact_table` of the store ``store`` with every cell of ``preset`` (a `sweep.Preset`)
     listed: the README's reference table."""
@@ -483,7 +438,7 @@ def _strict(obj):
 
 def write(store, out_dir=None) -> Path:
     """Write the report of ``store`` into ``out_dir`` (default ``store/report``); returns it."""
-    store = runner.open_store(store, create=False)
+    store = store_.open_store(store, create=False)
     out = Path(out_dir) if out_dir else store / "report"
     out.mkdir(parents=True, exist_ok=True)
     records = collect(store)
@@ -491,7 +446,7 @@ def write(store, out_dir=None) -> Path:
     head = headline(groups, records)
     taus = tau_table(groups)
     hnns = hnn_table(groups, records)
-    controls = control_results(store, records)
+    controls = store_.control_results(store, [r["id"] for r in records])
     figures = _figures(records, groups, out / "figures")
     scored = [r for r in head if r["mean"] is not None and r["paper_mean"] is not None]
     if scored:
@@ -500,12 +455,11 @@ def write(store, out_dir=None) -> Path:
                            plots.paper_figure(scored, out / "figures" / "vs-paper.png")))
     prov = next((store_.read_json(store / "runs" / r["id"] / "provenance.json") for r in records
                  if (store / "runs" / r["id"] / "provenance.json").exists()), None) or {}
-    info = store_.read_json(store / "store.json") or {}
+    info = store_.info(store)
 
     # every number, machine-readable
     public = [{k: (str(v) if isinstance(v, Path) else v) for k, v in r.items()
                if not k.startswith("_")} for r in records]
-    from symoden_bench.train import write_json
     write_json(out / "results.json", _strict({"store": str(store), "sweeps": [
         {k: s[k] for k in ("preset", "source", "backend", "started")} for s in info.get("sweeps", [])],
         "runs": public, "groups": groups, "table": head, "tau": taus, "hnn": hnns,

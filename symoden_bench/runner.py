@@ -1,25 +1,13 @@
 """The benchmark runner: a preset's runs, executed by a local process pool or by Ray, into a
-results store that survives interruption.
+results store (`symoden_bench.store`: its layout, and when a run counts as done) that survives
+interruption.
 
-Store layout (``RESULTS_DIR``)::
-
-    store.json            format version, package version, the sweeps run into it
-    runs/<run id>/        one run: spec.json, provenance.json, config.json, history.json,
-                          model.pt, metrics.json, evaluation.png, log.txt,
-                          result.json (written last: finished / diverged / failed, and
-                          the SHA-256 of every other file), traceback.txt (a failed run's);
-                          with the preset's [control]: control-SCENARIO.json,
-                          control-SCENARIO.png, SCENARIO.mp4
-    damaged/<run id>.<time>/  a run set aside because a file of it was damaged (damaged.txt)
-    .lock, .workers.lock  held by the sweep running on the store, and by each of its workers
-
-A run is done when its ``result.json`` says so and its files match their checksums
-(`run_problem`; a damaged run is set aside and redone); `run_sweep` skips done runs and redoes
-any other: a half-finished run continues from its last checkpoint (every 10 epochs, checksummed),
-exactly as if it had not stopped, or starts again where it has none. ``finished`` and
-``diverged`` runs are kept; ``failed`` ones (an exception, a killed worker) are retried by the
-next call. Every file is written atomically, so the report never reads a partial run. Ctrl-C
-stops the workers at once and keeps their checkpoints (docs/reliability.md).
+`run_sweep` skips done runs and redoes any other: a half-finished run continues from its last
+checkpoint (every 10 epochs, checksummed), exactly as if it had not stopped, or starts again
+where it has none; a damaged run is set aside and redone. ``finished`` and ``diverged`` runs are
+kept; ``failed`` ones (an exception, a killed worker) are retried by the next call. Every file is
+written atomically, so the report never reads a partial run. Ctrl-C stops the workers at once
+and keeps their checkpoints (docs/reliability.md).
 """
 
 from __future__ import annotations
@@ -39,140 +27,12 @@ from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
-from symoden_bench import __version__
-from symoden_bench.store import TERMINAL, StoreError, refuse_mixing
+from symoden_bench._io import write_json
+from symoden_bench.provenance import cores
+from symoden_bench.store import (TERMINAL, StoreError, add_sweep, open_store, refuse_mixing,
+                                 run_problem, run_state, set_aside, write_result, write_status)
+from symoden_bench.store import json_problem as _json_problem     # for control_runs
 from symoden_bench.sweep import Preset, RunSpec
-from symoden_bench.train import write_json
-
-STORE_FORMAT = 1
-
-
-def cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-
-
-def open_store(out, create: bool = True) -> Path:
-    """The results folder ``out``, checked (or created): raises `StoreError` for a folder of
-    another format, naming the file and the key."""
-    out = Path(out)
-    meta = out / "store.json"
-    if meta.exists():
-        try:
-            info = json.loads(meta.read_text())
-        except json.JSONDecodeError as e:
-            raise StoreError(f"{meta}: not valid JSON ({e})") from None
-        if info.get("format") != STORE_FORMAT:
-            raise StoreError(f"{meta}: key 'format' is {info.get('format')!r}, this symoden-bench "
-                             f"({__version__}) reads format {STORE_FORMAT}; use a new results "
-                             f"folder (or the version that wrote it: {info.get('version')})")
-        return out
-    if not create:
-        raise StoreError(f"{out} is not a symoden-bench results folder (no store.json)")
-    if out.exists() and any(p.name != ".gitkeep" for p in out.iterdir()):
-        raise StoreError(f"{out} exists and is not a symoden-bench results folder (no "
-                         f"store.json); choose an empty or new folder")
-    (out / "runs").mkdir(parents=True, exist_ok=True)
-    write_json(meta, {"format": STORE_FORMAT, "version": __version__, "sweeps": []})
-    return out
-
-
-def run_state(run_dir: Path) -> dict | None:
-    """The run's result.json, or None when it has none (never run, running, or interrupted) or
-    holds no result (`run_problem` says why)."""
-    try:
-        state = json.loads((Path(run_dir) / "result.json").read_text())
-    except (OSError, ValueError):
-        return None
-    return state if isinstance(state, dict) and isinstance(state.get("status"), str) else None
-
-
-def file_sha256(path) -> str:
-    import hashlib
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def _json_problem(path: Path, keys=()) -> str | None:
-    try:
-        obj = json.loads(path.read_text())
-    except FileNotFoundError:
-        return f"{path.name} is missing"
-    except (OSError, ValueError) as e:
-        return f"{path.name} is not valid JSON ({e})"
-    if not isinstance(obj, dict) or any(k not in obj for k in keys):
-        return f"{path.name} does not hold {'the keys ' + ', '.join(keys) if keys else 'an object'}"
-    return None
-
-
-def run_problem(run_dir) -> str | None:
-    """Why the run in ``run_dir``, done by its result.json, cannot be trusted (a file damaged,
-    missing or changed since the run wrote it), or None when it is sound or not done. result.json
-    holds the SHA-256 of every other file of the run (``files``); a run written before it did is
-    checked by reading its files instead."""
-    d = Path(run_dir)
-    path = d / "result.json"
-    if not path.exists():
-        return None
-    problem = _json_problem(path, ("status",))
-    if problem:
-        return problem
-    state = json.loads(path.read_text())
-    if state["status"] not in (*TERMINAL, "failed"):
-        return f"result.json has an unknown status {state['status']!r}"
-    if state["status"] == "failed":
-        return None                                      # redone anyway
-    files = state.get("files")
-    if isinstance(files, dict):
-        for name, digest in files.items():
-            f = d / name
-            if Path(name).name != name or not f.is_file():
-                return f"{name} is missing"
-            if file_sha256(f) != digest:
-                return f"{name} does not match its SHA-256 in result.json (damaged or changed)"
-        return None
-    if state["status"] != "finished":
-        return None
-    for name, keys in (("config.json", ("config",)), ("status.json", ("status",)),
-                       ("history.json", ("loss",))):
-        if (problem := _json_problem(d / name, keys)):
-            return problem
-    if (d / "metrics.json").exists() or _evaluated(d):
-        if (problem := _json_problem(d / "metrics.json", ("train", "test", "prediction"))):
-            return problem
-    try:
-        import torch
-        torch.load(d / "model.pt", map_location="cpu", weights_only=True)["state_dict"]
-    except FileNotFoundError:
-        return "model.pt is missing"
-    except Exception as e:
-        return f"model.pt cannot be read ({type(e).__name__}: {e})"
-    return None
-
-
-def _evaluated(d: Path) -> bool:
-    try:
-        return bool(json.loads((d / "spec.json").read_text()).get("evaluate", True))
-    except (OSError, ValueError, AttributeError):
-        return True
-
-
-def set_aside(out: Path, run_dir: Path, reason: str) -> Path:
-    """Move a damaged run out of ``runs/`` into ``damaged/`` (with ``damaged.txt``, the reason),
-    so that it is redone and never reported; returns where it went."""
-    where = out / "damaged" / f"{run_dir.name}.{time.strftime('%Y%m%dT%H%M%S')}"
-    k = 1
-    while where.exists():
-        where = where.with_name(f"{where.name.split('~')[0]}~{k}")
-        k += 1
-    where.parent.mkdir(parents=True, exist_ok=True)
-    os.replace(run_dir, where)
-    (where / "damaged.txt").write_text(reason + "\n")
-    print(f"  damaged: {run_dir.name}: {reason}; set aside in {where}, and redone",
-          file=sys.stderr)
-    return where
 
 
 def execute(spec: dict, run_dir: str, threads: int) -> dict:
@@ -228,7 +88,7 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
                 except NonFinite as e:    # a finite but huge loss: a model that blows up
                     reason = (f"trained to a final loss of {run.history['loss'][-1]:.3g}, but "
                               f"its evaluation is not finite: {e}")
-                    write_json(run_dir / "status.json", {"status": "diverged", "reason": reason})
+                    write_status(run_dir, "diverged", reason=reason)
                     raise Diverged(reason) from None
                 print(f"evaluated: test error {m['test']['mean']:.4g}", file=log)
         result.update(status="finished", train_wall_s=run.history["wall_s"][-1])
@@ -241,10 +101,7 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
     result["peak_rss_MiB"], result["peak_rss_scope"] = _peak_MiB(), peak_scope
     if notes:
         result["notes"] = notes
-    result["files"] = {p.name: file_sha256(p) for p in sorted(run_dir.iterdir())
-                       if p.is_file() and not p.name.startswith(".")}
-    write_json(run_dir / "result.json", result)
-    return result
+    return write_result(run_dir, result)
 
 
 def _reset_peak() -> str:
@@ -357,11 +214,7 @@ def _wait_for_workers(out: Path, timeout: float = 10.0) -> None:
 
 def _run_sweep(preset, out, backend, workers, threads, address, progress, t_start) -> Summary:
     specs = preset.runs()
-    info = json.loads((out / "store.json").read_text())
-    info["sweeps"].append({"preset": preset.name, "source": preset.source,
-                           "spec": preset.to_dict(), "runs": [s.id for s in specs],
-                           "backend": backend, "started": time.time()})
-    write_json(out / "store.json", info)
+    add_sweep(out, preset, [s.id for s in specs], backend)
 
     summary = Summary(total=len(specs))
     todo = []

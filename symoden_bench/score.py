@@ -126,7 +126,8 @@ def score_predictions(preds, task, n_train: int = 64, data_seed: int = 0) -> dic
 def score_run(path, solver: str | None = None, figure: bool = True) -> dict:
     """Evaluate a run folder of ours (written by `symoden_bench.train.train`): metrics.json, and
     evaluation.png beside it."""
-    from symoden_bench.train import load_run, write_json
+    from symoden_bench._io import write_json
+    from symoden_bench.train import load_run
 
     run = load_run(path)
     c = run.config

@@ -1,5 +1,26 @@
-"""Checks of a results store against the preset it is meant to hold (the layout is documented in
-`symoden_bench.runner`).
+"""The results store: its layout, opening and checking it, the state of each run, reading a run's
+records and writing its result, external (scored) entries and the names of control results. The
+runner executes runs and writes through this module; the report reads through it.
+
+Layout::
+
+    store.json            format version, package version, the sweeps run into it
+    runs/<run id>/        one run: spec.json, provenance.json, config.json, history.json,
+                          status.json (training's own state), model.pt, metrics.json,
+                          evaluation.png, log.txt,
+                          result.json (written last: finished / diverged / failed, and
+                          the SHA-256 of every other file), traceback.txt (a failed run's);
+                          with the preset's [control]: control-SCENARIO.json,
+                          control-SCENARIO.png, SCENARIO.mp4
+    runs/<task>.<name>.n<N>.external/   an external model's scores: spec.json, metrics.json,
+                          result.json (`add_external`, ``symoden-bench score --results``)
+    damaged/<run id>.<time>/  a run set aside because a file of it was damaged (damaged.txt)
+    .lock, .workers.lock  held by the sweep running on the store, and by each of its workers
+
+A run is done when its ``result.json`` is finished or diverged (`TERMINAL`) and its files match
+their checksums (`run_problem`; a damaged run is set aside and redone). ``status.json`` is what
+`symoden_bench.train` writes for any run folder, in a store or not; ``result.json`` is the store's
+verdict on the run.
 
     >>> from symoden_bench import store, sweep
     >>> c = store.check("docs/results/hnn", sweep.load("hnn"))
@@ -9,18 +30,340 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from symoden_bench.sweep import Preset, RunSpec
+from symoden_bench._io import inside, write_json
+
+if TYPE_CHECKING:                     # sweep imports train, which writes through this module
+    from symoden_bench.sweep import Preset
+
+FORMAT = 1
+"""The store format this version reads and writes (``store.json``'s ``format``)."""
 
 TERMINAL = ("finished", "diverged")
+"""The statuses of a done run: kept, never redone."""
+
+RUN_FILES = ("config.json", "history.json", "status.json", "model.pt", "checkpoint.pt",
+             "checkpoint-damaged.pt", "metrics.json", "evaluation.png")
+"""The files `symoden_bench.train` and its evaluation write into a run folder; with
+`is_run_file`, the control results (``control-*.json``, ``control-*.png``, ``*.mp4``) too."""
 
 
 class StoreError(ValueError):
     """A results folder this version cannot use (another format, another preset, not a store)."""
 
+
+# --- files of one run folder ------------------------------------------------------------------
+
+def read_json(path: Path):
+    """The parsed JSON file ``path``, or None where it is missing or not valid JSON."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def is_run_file(name: str) -> bool:
+    """Whether a file of this name in a run folder belongs to the run (see `RUN_FILES`; hidden
+    ``.NAME-*`` files are the temporaries of atomic writes cut short)."""
+    if name.startswith("."):
+        return name.endswith((".json", ".pt", ".png", ".mp4", ".gif"))
+    return name in RUN_FILES or name.endswith(".mp4") or (
+        name.startswith("control-") and name.endswith((".json", ".png")))
+
+
+def write_status(run_dir, status: str, **info) -> None:
+    """Write training's state of the run in ``run_dir`` (``status.json``): ``running``,
+    ``finished`` or ``diverged``, with ``info`` (epoch, losses, reason)."""
+    write_json(Path(run_dir) / "status.json", {"status": status, **info})
+
+
+def training_status(run_dir) -> str | None:
+    """The status in the run folder's ``status.json``, or None where it has none readable."""
+    state = read_json(Path(run_dir) / "status.json")
+    return state.get("status") if isinstance(state, dict) else None
+
+
+def file_sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_result(run_dir, result: dict) -> dict:
+    """Write ``result`` as the run's ``result.json``, last, with the SHA-256 of every other file
+    of the folder (``files``); returns it."""
+    d = Path(run_dir)
+    result["files"] = {p.name: file_sha256(p) for p in sorted(d.iterdir())
+                       if p.is_file() and not p.name.startswith(".") and p.name != "result.json"}
+    write_json(d / "result.json", result)
+    return result
+
+
+def run_state(run_dir) -> dict | None:
+    """The run's result.json, or None when it has none (never run, running, or interrupted) or
+    holds no result (`run_problem` says why)."""
+    state = read_json(Path(run_dir) / "result.json")
+    return state if isinstance(state, dict) and isinstance(state.get("status"), str) else None
+
+
+def json_problem(path: Path, keys=()) -> str | None:
+    """Why the JSON file ``path`` is not an object holding ``keys``, or None where it is."""
+    try:
+        obj = json.loads(path.read_text())
+    except FileNotFoundError:
+        return f"{path.name} is missing"
+    except (OSError, ValueError) as e:
+        return f"{path.name} is not valid JSON ({e})"
+    if not isinstance(obj, dict) or any(k not in obj for k in keys):
+        return f"{path.name} does not hold {'the keys ' + ', '.join(keys) if keys else 'an object'}"
+    return None
+
+
+def run_problem(run_dir) -> str | None:
+    """Why the run in ``run_dir``, done by its result.json, cannot be trusted (a file damaged,
+    missing or changed since the run wrote it), or None when it is sound or not done. result.json
+    holds the SHA-256 of every other file of the run (``files``); a run written before it did is
+    checked by reading its files instead."""
+    d = Path(run_dir)
+    path = d / "result.json"
+    if not path.exists():
+        return None
+    problem = json_problem(path, ("status",))
+    if problem:
+        return problem
+    state = json.loads(path.read_text())
+    if state["status"] not in (*TERMINAL, "failed"):
+        return f"result.json has an unknown status {state['status']!r}"
+    if state["status"] == "failed":
+        return None                                      # redone anyway
+    files = state.get("files")
+    if isinstance(files, dict):
+        for name, digest in files.items():
+            f = d / name
+            if Path(name).name != name or not f.is_file():
+                return f"{name} is missing"
+            if file_sha256(f) != digest:
+                return f"{name} does not match its SHA-256 in result.json (damaged or changed)"
+        return None
+    if state["status"] != "finished":
+        return None
+    for name, keys in (("config.json", ("config",)), ("status.json", ("status",)),
+                       ("history.json", ("loss",))):
+        if (problem := json_problem(d / name, keys)):
+            return problem
+    spec = read_json(d / "spec.json")
+    if (d / "metrics.json").exists() or not isinstance(spec, dict) or spec.get("evaluate", True):
+        if (problem := json_problem(d / "metrics.json", ("train", "test", "prediction"))):
+            return problem
+    try:
+        import torch
+        torch.load(d / "model.pt", map_location="cpu", weights_only=True)["state_dict"]
+    except FileNotFoundError:
+        return "model.pt is missing"
+    except Exception as e:
+        return f"model.pt cannot be read ({type(e).__name__}: {e})"
+    return None
+
+
+def set_aside(out, run_dir, reason: str) -> Path:
+    """Move a damaged run out of ``runs/`` into ``damaged/`` (with ``damaged.txt``, the reason),
+    so that it is redone and never reported; returns where it went."""
+    run_dir = Path(run_dir)
+    where = Path(out) / "damaged" / f"{run_dir.name}.{time.strftime('%Y%m%dT%H%M%S')}"
+    k = 1
+    while where.exists():
+        where = where.with_name(f"{where.name.split('~')[0]}~{k}")
+        k += 1
+    where.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(run_dir, where)
+    (where / "damaged.txt").write_text(reason + "\n")
+    print(f"  damaged: {run_dir.name}: {reason}; set aside in {where}, and redone",
+          file=sys.stderr)
+    return where
+
+
+def run_id_of(spec) -> str | None:
+    """The id a run folder's ``spec.json`` content hashes to, or None if it is not a run spec."""
+    from symoden_bench.sweep import RunSpec
+    try:
+        return RunSpec.from_dict(spec).id
+    except (TypeError, KeyError, AttributeError):
+        return None
+
+
+# --- the store as a whole ---------------------------------------------------------------------
+
+def open_store(out, create: bool = True) -> Path:
+    """The results folder ``out``, checked (or created): raises `StoreError` for a folder of
+    another format, naming the file and the key."""
+    from symoden_bench import __version__
+    out = Path(out)
+    meta = out / "store.json"
+    if meta.exists():
+        try:
+            info = json.loads(meta.read_text())
+        except json.JSONDecodeError as e:
+            raise StoreError(f"{meta}: not valid JSON ({e})") from None
+        if info.get("format") != FORMAT:
+            raise StoreError(f"{meta}: key 'format' is {info.get('format')!r}, this symoden-bench "
+                             f"({__version__}) reads format {FORMAT}; use a new results "
+                             f"folder (or the version that wrote it: {info.get('version')})")
+        return out
+    if not create:
+        raise StoreError(f"{out} is not a symoden-bench results folder (no store.json)")
+    if out.exists() and any(p.name != ".gitkeep" for p in out.iterdir()):
+        raise StoreError(f"{out} exists and is not a symoden-bench results folder (no "
+                         f"store.json); choose an empty or new folder")
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    write_json(meta, {"format": FORMAT, "version": __version__, "sweeps": []})
+    return out
+
+
+def info(out) -> dict:
+    """The store's ``store.json`` (empty where it is unreadable)."""
+    return read_json(Path(out) / "store.json") or {}
+
+
+def add_sweep(out, preset: Preset, run_ids: list[str], backend: str) -> None:
+    """Record in ``store.json`` a sweep of ``preset`` starting now on ``backend``."""
+    meta = Path(out) / "store.json"
+    data = json.loads(meta.read_text())
+    data["sweeps"].append({"preset": preset.name, "source": preset.source,
+                           "spec": preset.to_dict(), "runs": run_ids, "backend": backend,
+                           "started": time.time()})
+    write_json(meta, data)
+
+
+def listed_runs(out) -> list[str]:
+    """Every run id the store's sweeps listed, in order, once."""
+    return list(dict.fromkeys(i for sw in info(out).get("sweeps", []) for i in sw.get("runs", [])))
+
+
+def run_dirs(out) -> list[Path]:
+    """The run folders of the store, sorted by name."""
+    runs = Path(out) / "runs"
+    return sorted(d for d in runs.iterdir() if d.is_dir()) if runs.is_dir() else []
+
+
+@dataclass
+class RunRecord:
+    """What a run folder holds, read once: ``spec.json``, ``result.json`` (None while the run has
+    none), ``config.json`` (training's record: budget, parameters, device) and, where the run is
+    finished and sound, ``metrics.json``. ``status`` is the run's state for a reader: the
+    result's, or ``unfinished``, ``mismatched`` (spec.json is not the run its folder names) or
+    ``damaged`` (`run_problem`), with ``reason``."""
+
+    path: Path
+    spec: dict
+    result: dict | None
+    config: dict
+    metrics: dict | None
+    status: str
+    reason: str
+
+    @property
+    def id(self) -> str:
+        return self.path.name
+
+    @property
+    def external(self) -> dict | None:
+        """The external model's description (`add_external`), or None for a run of ours."""
+        return self.spec.get("external")
+
+
+def read_run(run_dir) -> RunRecord:
+    """The `RunRecord` of the run folder ``run_dir``: a mismatched or damaged run is warned of
+    on stderr, named by its file."""
+    d = Path(run_dir)
+    spec = read_json(d / "spec.json") or {}
+    result = read_json(d / "result.json")
+    status = result["status"] if result else "unfinished"
+    reason = (result or {}).get("reason", "")
+    run_id = run_id_of(spec) if spec.get("config") and "external" not in spec else d.name
+    problem = run_problem(d) if result else None
+    if run_id != d.name:
+        status, reason = "mismatched", f"spec.json is run {run_id}"
+        print(f"warning: {d / 'spec.json'}: its run's id is {run_id}, not the folder's name; "
+              f"the run is reported as mismatched", file=sys.stderr)
+    elif problem:
+        status, reason = "damaged", problem
+        print(f"warning: {d}: {problem}; the run is reported as damaged (rerun the sweep to "
+              f"redo it)", file=sys.stderr)
+    metrics = read_json(d / "metrics.json") if status == "finished" else None
+    return RunRecord(path=d, spec=spec, result=result, config=read_json(d / "config.json") or {},
+                     metrics=metrics, status=status, reason=reason)
+
+
+def external_id(task: str, name: str, n_train: int) -> str:
+    """The run id of an external model's entry."""
+    return f"{task}.{name}.n{n_train}.external"
+
+
+def add_external(out, *, name: str, task: str, n_train: int, data_seed: int, source: str,
+                 metrics: dict) -> Path:
+    """Add the scores ``metrics`` of an external model ``name`` (from ``source``: a file or a
+    ``MODULE:ATTR``) on ``task`` to the store ``out``, beside our runs in its report; returns
+    its folder."""
+    from symoden_bench._io import check_name
+    check_name(name, "--name")
+    out = Path(out)
+    d = inside(out / "runs", out / "runs" / external_id(task, name, n_train))
+    d.mkdir(parents=True, exist_ok=True)
+    write_json(d / "spec.json", {"external": {"name": name, "task": task, "source": source},
+                                 "config": {"task": task, "model": name, "n_train": n_train,
+                                            "data_seed": data_seed, "seed": 0}})
+    write_json(d / "metrics.json", metrics)
+    write_result(d, {"id": d.name, "status": "finished"})
+    return d
+
+
+# --- control results --------------------------------------------------------------------------
+
+def control_json(run_dir, name: str) -> Path:
+    """The summary of the control result ``name`` (a scenario, or a scenario's variant) of a run."""
+    return Path(run_dir) / f"control-{name}.json"
+
+
+def control_plot(run_dir, name: str) -> Path:
+    """The states-and-controls plot of the control result ``name`` of a run."""
+    return Path(run_dir) / f"control-{name}.png"
+
+
+def control_video(run_dir, name: str, suffix: str = ".mp4") -> Path:
+    """The video of the control result ``name`` of a run (``.mp4`` or ``.gif``)."""
+    return Path(run_dir) / f"{name}{suffix}"
+
+
+def control_results(out, run_ids) -> list[dict]:
+    """The closed-loop control results of the runs ``run_ids`` (``control-NAME.json``, written
+    by ``symoden-bench control --run`` or a preset's [control]): each summary with the run, the
+    result's ``scenario`` name, its ``videos`` and ``plot`` (paths relative to the store)."""
+    out = Path(out)
+    results = []
+    for run_id in run_ids:
+        d = out / "runs" / run_id
+        for f in sorted(d.glob(control_json("", "*").name)):
+            name = f.stem[len("control-"):]
+            videos = sorted(p for p in d.iterdir()
+                            if p.suffix in (".mp4", ".gif") and p.stem == name)
+            plot = control_plot(d, name)
+            results.append({"run": run_id, "scenario": name, **(read_json(f) or {}),
+                            "videos": [str(v.relative_to(out)) for v in videos],
+                            "plot": str(plot.relative_to(out)) if plot.exists() else None})
+    return results
+
+
+# --- a store against a preset -----------------------------------------------------------------
 
 @dataclass
 class Check:
@@ -42,41 +385,23 @@ class Check:
         return not (self.mismatched or self.extra)
 
 
-def read_json(path: Path):
-    """The parsed JSON file ``path``, or None where it is missing or not valid JSON."""
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-
-
-def run_id_of(spec) -> str | None:
-    """The id a run folder's ``spec.json`` content hashes to, or None if it is not a run spec."""
-    try:
-        return RunSpec.from_dict(spec).id
-    except (TypeError, KeyError, AttributeError):
-        return None
-
-
 def refuse_mixing(out, preset: Preset) -> None:
     """Raise `StoreError` if the store ``out`` holds sweeps of a preset of another name, or a run
     folder whose ``spec.json`` is not the run its name says (a hash mismatch): nothing is mixed
     silently."""
     out = Path(out)
-    info = read_json(out / "store.json") or {}
-    others = sorted({s.get("preset") for s in info.get("sweeps", [])} - {preset.name, None})
+    others = sorted({s.get("preset") for s in info(out).get("sweeps", [])} - {preset.name, None})
     if others:
         raise StoreError(f"{out} holds runs of preset {', '.join(map(repr, others))}, not "
                          f"{preset.name!r}; use another --out for this preset")
-    runs = out / "runs"
-    for d in sorted(runs.iterdir()) if runs.is_dir() else ():
+    for d in run_dirs(out):
         spec = read_json(d / "spec.json")
-        if not d.is_dir() or spec is None or "external" in spec:
+        if spec is None or "external" in spec:
             continue
         run_id = run_id_of(spec)
         if run_id not in (d.name, None):
             raise StoreError(f"{d / 'spec.json'}: its run's id is {run_id}, not the folder's "
-                             f"name; move the folder out of {runs} or restore its spec")
+                             f"name; move the folder out of {out / 'runs'} or restore its spec")
 
 
 def check(out, preset: Preset) -> Check:
@@ -92,12 +417,9 @@ def check(out, preset: Preset) -> Check:
             c.missing.append(run_id)
         elif read_json(d / "spec.json") != spec:
             c.mismatched.append(run_id)
-        elif (read_json(d / "result.json") or {}).get("status") not in TERMINAL:
+        elif (run_state(d) or {}).get("status") not in TERMINAL:
             c.unfinished.append(run_id)
         else:
             c.done.append(run_id)
-    if runs.is_dir():
-        for d in sorted(runs.iterdir()):
-            if d.is_dir() and d.name not in want:
-                c.extra.append(d.name)
+    c.extra = [d.name for d in run_dirs(out) if d.name not in want]
     return c

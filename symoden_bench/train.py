@@ -30,7 +30,8 @@ import torch
 from symoden_bench import data, models, tasks
 from symoden_bench.nn import set_compute_dtype
 from symoden_bench.solvers import FIXED_STEP, odeint
-from symoden_bench._io import atomic_path
+from symoden_bench._io import atomic_path, write_json  # noqa: F401  (callers import it here)
+from symoden_bench.store import write_status
 
 # the weights' dtype; "bfloat16" is mixed precision: float32 weights, activations, optimizer and
 # loss, the hidden layers' matrix products in bfloat16 (`symoden_bench.nn.MLP.compute_dtype`;
@@ -176,21 +177,6 @@ def _cpp_compiler() -> str | None:
     return next(filter(None, map(shutil.which, names)), None)
 
 
-RUN_FILES = ("config.json", "history.json", "status.json", "model.pt", "checkpoint.pt",
-             "checkpoint-damaged.pt", "metrics.json", "evaluation.png")
-"""The files `train` and its evaluation write into a run folder; with `is_run_file`, the control
-results (``control-*.json``, ``control-*.png``, ``*.mp4``) too."""
-
-
-def is_run_file(name: str) -> bool:
-    """Whether a file of this name in a run folder belongs to the run (see `RUN_FILES`; hidden
-    ``.NAME-*`` files are the temporaries of atomic writes cut short)."""
-    if name.startswith("."):
-        return name.endswith((".json", ".pt", ".png", ".mp4", ".gif"))
-    return name in RUN_FILES or name.endswith(".mp4") or (
-        name.startswith("control-") and name.endswith((".json", ".png")))
-
-
 class Diverged(RuntimeError):
     """The loss became NaN or infinite; the run stopped at once."""
 
@@ -204,12 +190,6 @@ class Run:
     model: models.VectorField
     history: dict
     status: str
-
-
-def write_json(path: Path, obj) -> None:
-    """Write JSON atomically (a temporary file renamed into place)."""
-    with atomic_path(path) as tmp, open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
 
 
 def _save_model(model, path: Path) -> None:
@@ -332,7 +312,7 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
         first = state["epoch"] + 1
         meta["resumed_at_epoch"] = state["epoch"]
     write_json(out / "config.json", meta)
-    write_json(out / "status.json", {"status": "running"})
+    write_status(out, "running")
     groups = torch.unique(group)
     # the model the loss runs: mixed precision and compilation apply to training only
     compute = torch.bfloat16 if c.dtype == "bfloat16" else None
@@ -363,9 +343,8 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
                 if not math.isfinite(value):
                     last = history["loss"][-1] if history["loss"] else None
                     status = "diverged"
-                    write_json(out / "status.json", {"status": "diverged", "epoch": epoch,
-                                                     "last_finite_loss": last,
-                                                     "reason": f"loss became {value}"})
+                    write_status(out, "diverged", epoch=epoch, last_finite_loss=last,
+                                 reason=f"loss became {value}")
                     raise Diverged(f"{c.model} on {task.id}: loss became {value} in epoch "
                                    f"{epoch} (last finite epoch loss: {last})")
                 opt.zero_grad(set_to_none=True)
@@ -399,10 +378,8 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
         write_json(out / "history.json", history)
     _save_model(model, out / "model.pt")
     (out / "checkpoint.pt").unlink(missing_ok=True)
-    write_json(out / "status.json", {"status": status, "epochs": c.epochs, "updates": c.updates,
-                                     "wall_s": history["wall_s"][-1],
-                                     "final_loss": history["loss"][-1],
-                                     "stopped_early": stopped})
+    write_status(out, status, epochs=c.epochs, updates=c.updates, wall_s=history["wall_s"][-1],
+                 final_loss=history["loss"][-1], stopped_early=stopped)
     return Run(path=out, config=c, model=model, history=history, status=status)
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from symoden_bench import runner, sweep
+from symoden_bench.store import StoreError, run_problem
 
 ONE_RUN = ['sweep.tasks=["pendulum-qp"]', 'sweep.models=["naive"]']
 
@@ -94,7 +95,7 @@ def test_workers_die_with_their_sweep_and_hold_the_store_until_then(tmp_path):
     # a worker that still held the store would make the next sweep wait, then refuse
     with open(out / ".workers.lock", "a+") as held:
         fcntl.flock(held, fcntl.LOCK_SH)
-        with pytest.raises(runner.StoreError, match="workers of an earlier sweep"):
+        with pytest.raises(StoreError, match="workers of an earlier sweep"):
             runner._wait_for_workers(out, timeout=0.3)
     runner._wait_for_workers(out, timeout=0.3)
 
@@ -205,7 +206,7 @@ def test_a_damaged_finished_run_is_named_set_aside_and_redone(tmp_path, capsys):
     err, aside = capsys.readouterr().err, _damaged(out)
     for d, (_, needle) in zip(runs, DAMAGES):
         assert json.loads((d / "result.json").read_text())["started"] > first[d.name]  # redone
-        assert runner.run_problem(d) is None
+        assert run_problem(d) is None
         assert needle in aside[d.name]                                  # kept aside, named
         assert f"damaged: {d.name}: {needle}" in err
 
@@ -215,9 +216,9 @@ def test_a_run_written_before_checksums_is_checked_by_reading_its_files(tmp_path
     state = json.loads((d / "result.json").read_text())
     del state["files"]
     (d / "result.json").write_text(json.dumps(state))
-    assert runner.run_problem(d) is None
+    assert run_problem(d) is None
     (d / "metrics.json").write_text((d / "metrics.json").read_text()[:50])
-    assert runner.run_problem(d).startswith("metrics.json is not valid JSON")
+    assert run_problem(d).startswith("metrics.json is not valid JSON")
     s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)
     assert s.finished == [d.name] and "metrics.json" in _damaged(out)[d.name]
 

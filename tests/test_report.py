@@ -11,6 +11,7 @@ import subprocess
 import pytest
 
 from symoden_bench import report, runner, sweep
+from symoden_bench.store import file_sha256
 
 
 @pytest.fixture(scope="module")
@@ -104,10 +105,14 @@ def test_cells_without_a_finished_run_say_why_and_the_rest_is_written(store, tmp
     after = before.replace('"energy_drift_unforced": {\n  "mean": ',
                            '"energy_drift_unforced": {\n  "mean": NaN, "x": ', 1)
     assert after != before
-    m.write_text(after)
+    m.write_text(after)                  # as the run wrote it: its checksum follows
+    result = json.loads((m.parent / "result.json").read_text())
+    result["files"]["metrics.json"] = file_sha256(m)
+    (m.parent / "result.json").write_text(json.dumps(result))
     out = report.write(s)
     err = capsys.readouterr().err
-    assert "metrics.json: missing or unreadable" in err and "not the folder's name" in err
+    assert f"{cut}: metrics.json does not match its SHA-256" in err
+    assert "not the folder's name" in err
     table = {(c["task"], c["family"], c["split"]): c for c in
              json.loads((out / "results.json").read_text(), parse_constant=_no_constants)["table"]}
     assert table[("pendulum-qp", "naive", "test")]["status"] == "failed"

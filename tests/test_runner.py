@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from symoden_bench import report, runner, sweep
+from symoden_bench.store import StoreError, open_store
 from symoden_bench.train import TrainConfig, load_run
 
 SMALL = ["sweep.tasks=[\"pendulum-qp\", \"pendulum-embed\"]"]
@@ -149,12 +150,12 @@ def test_a_failed_run_is_recorded_and_the_sweep_goes_on(tmp_path):
 def test_a_store_of_another_format_is_refused(tmp_path):
     (tmp_path / "old").mkdir()
     (tmp_path / "old" / "store.json").write_text(json.dumps({"format": 99, "version": "9"}))
-    with pytest.raises(runner.StoreError, match=r"store\.json: key 'format' is 99"):
+    with pytest.raises(StoreError, match=r"store\.json: key 'format' is 99"):
         runner.run_sweep(sweep.load("smoke"), tmp_path / "old", progress=False)
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "notes.txt").write_text("mine")
-    with pytest.raises(runner.StoreError, match="not a symoden-bench results folder"):
-        runner.open_store(tmp_path / "other")
+    with pytest.raises(StoreError, match="not a symoden-bench results folder"):
+        open_store(tmp_path / "other")
     assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
 
 
@@ -165,9 +166,9 @@ def test_run_spec_round_trips():
 
 
 def test_one_sweep_at_a_time_per_store(tmp_path):
-    out = runner.open_store(tmp_path / "s")
+    out = open_store(tmp_path / "s")
     with runner._lock(out):
-        with pytest.raises(runner.StoreError, match="another sweep is running"):
+        with pytest.raises(StoreError, match="another sweep is running"):
             runner.run_sweep(sweep.load("smoke", SMALL), out, progress=False)
     s = runner.run_sweep(sweep.load("smoke", SMALL + ['sweep.models=["naive"]']), out,
                          workers=1, threads=1, progress=False)
@@ -232,11 +233,11 @@ def test_a_runs_peak_memory_is_its_own_not_the_workers(tmp_path):
 
 
 def test_a_store_of_another_preset_or_a_renamed_run_is_refused_before_any_run(tmp_path):
-    out = runner.open_store(tmp_path / "s")
+    out = open_store(tmp_path / "s")
     info = json.loads((out / "store.json").read_text())
     info["sweeps"].append({"preset": "tau", "runs": []})
     (out / "store.json").write_text(json.dumps(info))
-    with pytest.raises(runner.StoreError, match=r"holds runs of preset 'tau', not 'smoke'"):
+    with pytest.raises(StoreError, match=r"holds runs of preset 'tau', not 'smoke'"):
         runner.run_sweep(sweep.load("smoke"), out, progress=False)
     assert not list((out / "runs").iterdir())
     info["sweeps"] = []
@@ -245,6 +246,6 @@ def test_a_store_of_another_preset_or_a_renamed_run_is_refused_before_any_run(tm
     d = out / "runs" / (spec.id[:-8] + "00000000")         # the folder of another hash
     d.mkdir()
     (d / "spec.json").write_text(json.dumps(spec.to_dict()))
-    with pytest.raises(runner.StoreError, match="not the folder's name"):
+    with pytest.raises(StoreError, match="not the folder's name"):
         runner.run_sweep(sweep.load("smoke"), out, progress=False)
     assert [p.name for p in (out / "runs").iterdir()] == [d.name]

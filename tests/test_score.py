@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from symoden_bench import cli, data, report, runner, score, tasks
+from symoden_bench import cli, data, report, score, tasks
+from symoden_bench.store import open_store
 
 
 def _true_field(task):
@@ -60,7 +61,7 @@ def test_external_predictions_join_the_report(tmp_path):
     store = tmp_path / "store"
     assert cli.main(["score", "--task", "pendulum-embed", "--predictions", str(path),
                      "--name", "mine", "--results", str(store)]) == 0
-    runner.open_store(store, create=False)
+    open_store(store, create=False)
     out = report.write(store)
     rows = json.loads((out / "results.json").read_text())["runs"]
     assert [r["family"] for r in rows] == ["mine"] and rows[0]["external"]
