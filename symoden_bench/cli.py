@@ -207,6 +207,13 @@ def _control(args) -> int:
     return 0 if summ["success"] else 1
 
 
+def _control_bench(args) -> int:
+    from symoden_bench.controllers import bench
+    return bench.command(scenarios=args.scenarios, families=args.families,
+                         controllers=args.controllers, out=args.out, n=args.n, store=args.store,
+                         runs=args.runs or (), video=not args.no_video)
+
+
 def _render(args) -> int:
     from symoden_bench import data, metrics, render, tasks
     from symoden_bench.train import load_run
@@ -681,6 +688,30 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--top", type=_count(0), default=12,
                     help="operations listed by time (default: 12)")
     pr.set_defaults(func=_profile)
+
+    from symoden_bench.controllers import bench as control_bench
+    c = sub.add_parser("control-bench", help="closed-loop control benchmark of every family's "
+                       "model (results.json, report)")
+    c.description = ("Every family's learned model drives the true MuJoCo system through each "
+                     "controller that can use it (energy swing-up + LQR catch, MPPI, energy "
+                     "shaping), N seeded initial states per cell, the true model as the ceiling. "
+                     "Writes DIR/results.json, DIR/cells.json and the report DIR/report.md.")
+    c.add_argument("--scenarios", nargs="+", metavar="NAME",
+                   help=f"default: all of {', '.join(control_bench.SCENARIOS)}")
+    c.add_argument("--families", nargs="+", metavar="FAMILY",
+                   help=f"default: each scenario's ({', '.join(control_bench.FAMILIES)})")
+    c.add_argument("--controllers", nargs="+", metavar="NAME",
+                   help=f"default: each scenario's ({', '.join(control_bench.CONTROLLERS)})")
+    c.add_argument("--n", type=_count(1), default=control_bench.N_DEFAULT,
+                   help=f"initial states per cell (default: {control_bench.N_DEFAULT})")
+    c.add_argument("--store", default=control_bench.REFERENCE_STORE, metavar="DIR",
+                   help=f"results store of the models, its seed-0 runs (default: "
+                        f"{control_bench.REFERENCE_STORE})")
+    c.add_argument("--runs", nargs="+", metavar="RUN_DIR",
+                   help="run folders whose models replace the store's of their (task, family)")
+    c.add_argument("--no-video", action="store_true", help="no video grid")
+    c.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    c.set_defaults(func=_control_bench)
 
     r = sub.add_parser("render", help="video of a ground-truth test trajectory (+ a model's ghost)",
                        description="Render a test trajectory of a task from MuJoCo off-screen, "

@@ -128,7 +128,7 @@ def test_swingup_through_a_learned_models_interface_with_the_true_functions():
     # the learned path (H from the model, the field's control gain, Jacobians through the
     # observation) with a perfect model does what the truth does
     cm = ControlModel.learned(true_symoden(tasks.get("pendulum-embed")), "pendulum")
-    assert cm.capabilities == {"field", "energy"}
+    assert cm.capabilities == {"field", "energy", "shaping"}
     res = run_episodes(SwingUpLQR(cm, u_max=2.0), "pendulum", seeds=SEEDS[:2], u_max=2.0)
     _assert_swung_up(res, 2.0)
     truth = run_episodes(SwingUpLQR(ControlModel.truth("pendulum"), u_max=2.0), "pendulum",

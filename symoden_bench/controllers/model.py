@@ -24,14 +24,29 @@ import torch
 from symoden_bench import tasks as _tasks
 from symoden_bench.field import Geometry
 
-DOMAIN_TASK = {"pendulum": "pendulum-embed", "cartpole": "cartpole", "acrobot": "acrobot"}
-"""The learning task (symoden_bench.tasks) whose coordinates each swing-up domain observes."""
+DOMAIN_TASK = {"pendulum": "pendulum-embed", "cartpole": "cartpole", "acrobot": "acrobot",
+               "cartpole-fa": "cartpole-fa", "acrobot-fa": "acrobot-fa"}
+"""The learning task (symoden_bench.tasks) whose coordinates each domain of `symoden_bench.envs`
+observes."""
 
-Q_UP = {"pendulum": (math.pi,), "cartpole": (0.0, 0.0), "acrobot": (math.pi, 0.0)}
+Q_UP = {"pendulum": (math.pi,), "cartpole": (0.0, 0.0), "acrobot": (math.pi, 0.0),
+        "cartpole-fa": (0.0, 0.0), "acrobot-fa": (math.pi, 0.0)}
 """The upright equilibrium q* of each domain, rad or m."""
 
-CAPABILITIES = ("field", "energy")
-"""What a model can give: ``field`` (every family) and ``energy`` (H, or V and M_inv)."""
+CAPABILITIES = ("field", "energy", "shaping")
+"""What a model can give: ``field`` (every family), ``energy`` (H, or V and M_inv) and
+``shaping`` (V and g, what energy shaping's law takes)."""
+
+
+def capabilities_of(exposes) -> frozenset[str]:
+    """The CAPABILITIES a family exposing ``exposes`` (e.g. {"H", "M_inv"}) gives."""
+    exposes = set(exposes)
+    caps = {"field"}
+    if "H" in exposes or {"V", "M_inv"} <= exposes:
+        caps.add("energy")
+    if {"V", "g"} <= exposes:
+        caps.add("shaping")
+    return frozenset(caps)
 
 
 class ModelLacks(ValueError):
@@ -70,7 +85,7 @@ class ControlModel:
 
     def __init__(self, domain: str, family: str, capabilities: frozenset[str]):
         if domain not in DOMAIN_TASK:
-            raise ValueError(f"unknown swing-up domain {domain!r}; known: {', '.join(DOMAIN_TASK)}")
+            raise ValueError(f"unknown domain {domain!r}; known: {', '.join(DOMAIN_TASK)}")
         self.domain, self.family, self.capabilities = domain, family, frozenset(capabilities)
         self.task = _tasks.get(DOMAIN_TASK[domain])
         self.sys = self.task.sys
@@ -95,7 +110,8 @@ class ControlModel:
         """Raise ModelLacks (one line) unless the model has every capability in ``needs``."""
         missing = sorted(set(needs) - self.capabilities)
         if missing:
-            what = {"energy": "an energy (H, or V and M_inv)", "field": "a vector field"}
+            what = {"energy": "an energy (H, or V and M_inv)", "field": "a vector field",
+                    "shaping": "a potential V and an input matrix g"}
             raise ModelLacks(f"{controller} needs {' and '.join(what[m] for m in missing)}; the "
                              f"{self.family!r} model of {self.task.name} has none")
 
@@ -194,10 +210,9 @@ class _Learned(ControlModel):
             raise TaskMismatch(f"the {fam!r} model's geometry {geometry} is not that of "
                                f"{task.name} (domain {domain}): a model of another task")
         exposes = set(getattr(type(model), "exposes", ()))
-        caps = {"field"}
-        if ("H" in exposes and hasattr(model, "hamiltonian")) or {"V", "M_inv"} <= exposes:
-            caps.add("energy")
-        super().__init__(domain, fam, frozenset(caps))
+        if not hasattr(model, "hamiltonian"):
+            exposes.discard("H")
+        super().__init__(domain, fam, capabilities_of(exposes))
         self.model = copy.deepcopy(model).double().eval()
         for p in self.model.parameters():
             p.requires_grad_(False)

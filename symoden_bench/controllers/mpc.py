@@ -29,14 +29,18 @@ from symoden_bench.solvers import rk4_step
 
 SIZES = {
     # tuned once on the true model, then frozen for every family
-    "pendulum": {"samples": 256, "horizon": 30, "replan": 1, "iterations": 1},
+    "pendulum": {"samples": 64, "horizon": 20, "replan": 2, "iterations": 1},
     "cartpole": {"samples": 256, "horizon": 60, "replan": 2, "iterations": 1},
     "acrobot": {"samples": 512, "horizon": 40, "replan": 1, "iterations": 2},
 }
 """Per domain: samples per state, horizon (control steps of dt), replanning interval (steps),
 MPPI rounds per replan. Measured on the true model, tuning seeds 100... then seeds 300-319:
-pendulum at u_max = 2, 20/20 and 20/20 (horizon 1.5 s, about one small-swing period
-2 pi / sqrt(15) = 1.6 s); cartpole, 9/10 (one upright but not still: |v| up to 0.61) and 20/20
+pendulum at u_max = 2, first at 256 samples, horizon 30 (1.5 s, about one small-swing period
+2 pi / sqrt(15) = 1.6 s), replanning every step: 20/20 and 20/20; then, for the control
+benchmark's budget (a learned SymODEN's rollouts cost 17 s per control step of 20 states at
+those sizes on one shared core), re-tuned on seeds 100-109: 64 samples, horizon 20 (1 s),
+replanning every other step, 10/10 (median 3.65 s to target; 32 samples and horizon 30: 10/10
+in 5.1 s; 256 x 30 x 1: 3.45 s), 12 times cheaper; cartpole, 9/10 (one upright but not still: |v| up to 0.61) and 20/20
 (horizon 1.2 s, replanning every 40 ms); acrobot, 6/6 and 19/20 (one not held by the 20 s) with
 512 samples and 2 rounds (at 256 samples and one round, 0/2: near upright, not held within the
 tolerance). Cost per control step on one shared core, N = 20 states: 0.27 s (pendulum),

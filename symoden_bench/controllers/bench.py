@@ -1,0 +1,471 @@
+"""The control benchmark: every family's learned model drives the true MuJoCo system through
+each controller that can use it, the true model's controllers as the ceiling.
+
+    >>> from symoden_bench.controllers import bench
+    >>> rows = bench.run(["pendulum-swingup-u2"], families=["truth", "symoden"], out="ctl/")
+    >>> rows[0]["successes"], rows[0]["success_ci"]
+
+A scenario (`SCENARIOS`) names an environment of `symoden_bench.envs`, its options and its start
+distribution (the environment's: the start q0 plus a uniform perturbation of half-width
+init_noise on every q and v, one seed per initial state), the controllers that apply and the
+families scored. Each (scenario, family, controller) cell runs N seeded initial states in
+lockstep (`run_episodes`: one controller call, and for MPC one batched model rollout, per control
+step for all N). Success is the one rule of `symoden_bench.controllers.episode` for every
+scenario (`SUCCESS_RULE`). Per cell: the success count with its 95% Wilson interval, the medians
+over the successful episodes of the time to target, peak |u| and effort (null where none
+succeeded), the controller's wall time per control step, and the model's one-step prediction
+error along the executed path, with where that path leaves the training data (`path_error`).
+
+Models: the seed-0 run of each (task, family) in a results store (the paper-settings store
+``docs/results/paper`` by default), or run folders given explicitly; a cell whose model is
+absent is reported missing, one whose family lacks what the controller needs is refused (one
+line, before any step).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from symoden_bench import models
+from symoden_bench import tasks as _tasks
+from symoden_bench.controllers.episode import HOLD_S, SPEED_TOL, TILT_TOL, Episodes, run_episodes
+from symoden_bench.controllers.model import (ControlModel, ModelLacks, TaskMismatch,
+                                             capabilities_of)
+from symoden_bench.controllers.mpc import MPPI
+from symoden_bench.controllers.shaping import EnergyShapingControl
+from symoden_bench.controllers.swingup import SwingUpLQR
+from symoden_bench.solvers import rk4_step
+
+SUCCESS_RULE = (f"every link within {TILT_TOL} rad of upright and every |v_i| <= {SPEED_TOL} "
+                f"(rad/s, m/s), held {HOLD_S:g} s before the episode ends, with no non-finite or "
+                f"over-limit u and no rule of the task broken (the cart within |x| <= 2.4 m)")
+"""The one success rule of every scenario."""
+
+N_DEFAULT = 20
+"""Initial states per cell (seeds 0 ... N - 1)."""
+
+REFERENCE_STORE = "docs/results/paper"
+"""The paper-settings store whose seed-0 runs are the reference models."""
+
+ROW_KEYS = ("scenario", "family", "controller", "model_run", "n", "successes", "success_ci",
+            "median_time_to_target_s", "median_peak_abs_u", "median_effort", "ms_per_step")
+"""The keys of a row of results.json, in order."""
+
+MPC_DTYPE = torch.float32
+"""The MPC rollouts' dtype, for every family (the truth too): float32 costs a learned SymODEN 0.63
+of float64's time per control step (17.5 against 27.8 s at 256 samples, 20 states)."""
+
+CONTROLLERS = {"swingup-lqr": SwingUpLQR, "mppi": MPPI, "energy-shaping": EnergyShapingControl}
+"""Controller name -> class (each takes a ControlModel and u_max; `needs` says what of the
+model)."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One benchmark scenario: ``domain`` and ``env_task`` of `symoden_bench.envs` with its
+    ``options`` (u_max, time_limit, q0, init_noise: the start distribution), the ``controllers``
+    that apply, the ``families`` scored (None: every family) and, for energy shaping, its
+    ``law`` (`symoden_bench.control.SCENARIOS`' of the same name)."""
+
+    name: str
+    domain: str
+    env_task: str
+    options: dict
+    controllers: tuple
+    families: tuple | None = None
+    law: dict = field(default_factory=dict)
+    about: str = ""
+
+    @property
+    def model_task(self) -> str:
+        """The learning task whose models drive it."""
+        from symoden_bench.controllers.model import DOMAIN_TASK
+        return DOMAIN_TASK[self.domain]
+
+
+def _fully_actuated(name: str, domain: str, env_task: str, about: str) -> Scenario:
+    from symoden_bench import control
+    s = control.SCENARIOS[name]
+    dt = _tasks.get(s.task).dt
+    return Scenario(name, domain, env_task, {"q0": s.q0, "v0": s.v0, "time_limit": s.steps * dt},
+                    ("energy-shaping",), ("truth", "symoden"), dict(s.law), about)
+
+
+SWINGUP = ("swingup-lqr", "mppi")
+SCENARIOS = {
+    "pendulum-swingup-u2": Scenario(
+        "pendulum-swingup-u2", "pendulum", "swingup", {"u_max": 2.0}, SWINGUP,
+        about="from hanging, |u| <= 2 N m (the training range, below the 5 N m gravity torque: "
+              "the controller must pump), 10 s"),
+    "cartpole-swingup": Scenario(
+        "cartpole-swingup", "cartpole", "swingup", {"u_max": 10.0}, SWINGUP,
+        about="from hanging, |force| <= 10 N, swing up and balance within |x| <= 2.4 m, 10 s"),
+    "acrobot-swingup": Scenario(
+        "acrobot-swingup", "acrobot", "swingup", {"u_max": 10.0}, SWINGUP,
+        about="from hanging, elbow torque |u| <= 10 N m, 20 s"),
+    **{s.name: s for s in (
+        _fully_actuated("pendulum-swingup", "pendulum", "swingup",
+                        "the paper's fully-actuated pendulum swing-up by energy shaping, "
+                        "|u| <= 10 N m, 10 s"),
+        _fully_actuated("cartpole-fa-upright", "cartpole-fa", "upright",
+                        "the paper's fully-actuated cartpole from (x, phi) = (1 m, 2 rad), 8 s"),
+        _fully_actuated("acrobot-fa-upright", "acrobot-fa", "upright",
+                        "the paper's fully-actuated acrobot from hanging, 20 s"))},
+}
+"""The benchmark's scenarios by name; every start perturbed by the environments' init_noise
+(0.05 rad or m on q, per s on v)."""
+
+FAMILIES = ("truth", "naive", "geometric", "unstructured", "symoden", "hnn")
+"""Every family a cell can have (``truth``: the analytic model)."""
+
+
+class BenchError(ValueError):
+    """A request the benchmark cannot run (unknown scenario, family or controller)."""
+
+
+# --- statistics ---------------------------------------------------------------------------------
+def wilson(k: int, n: int, confidence: float = 0.95) -> list[float]:
+    """The Wilson score interval [lo, hi] of k successes in n trials (scipy's binomtest)."""
+    from scipy.stats import binomtest
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return [float(ci.low), float(ci.high)]
+
+
+def _median(a) -> float | None:
+    a = np.asarray(a, dtype=float)
+    return None if a.size == 0 else float(np.median(a))
+
+
+# --- models -------------------------------------------------------------------------------------
+@dataclass
+class ModelRun:
+    """A trained model for a cell: its run folder, family, task, and whether it is a reference
+    model (the seed-0 run of the paper-settings store)."""
+
+    path: Path
+    family: str
+    task: str
+    reference: bool
+
+    def load(self):
+        from symoden_bench.train import load_run
+        return load_run(self.path).model
+
+
+def find_models(store=REFERENCE_STORE, runs=()) -> dict:
+    """(task, family) -> ModelRun: the finished seed-0 runs of ``store`` (its ``runs/*``), then
+    the run folders ``runs`` (not reference models; they replace the store's of the same cell)."""
+    found = {}
+
+    def add(d: Path, reference: bool) -> None:
+        try:
+            cfg = json.loads((d / "config.json").read_text())["config"]
+            status = json.loads((d / "status.json").read_text()).get("status")
+        except (OSError, ValueError, KeyError):
+            return
+        if status == "finished" and (d / "model.pt").exists() and (not reference or
+                                                                   cfg.get("seed") == 0):
+            found[(cfg["task"], cfg["model"])] = ModelRun(d, cfg["model"], cfg["task"], reference)
+
+    if store is not None and (Path(store) / "runs").is_dir():
+        for d in sorted((Path(store) / "runs").iterdir()):
+            add(d, True)
+    for d in runs:
+        d = Path(d)
+        if not (d / "config.json").exists():
+            raise BenchError(f"{d} is not a training run folder (no config.json)")
+        add(d, False)
+    return found
+
+
+def control_model(scenario: Scenario, family: str, model=None) -> ControlModel:
+    """The ControlModel of a cell: the truth, or ``model`` (a trained family of the scenario's
+    task; TaskMismatch, one line, for a model of another task)."""
+    if family == "truth":
+        return ControlModel.truth(scenario.domain)
+    return ControlModel.learned(model, scenario.domain)
+
+
+def controller(scenario: Scenario, name: str, cm: ControlModel):
+    """The controller ``name`` of ``scenario`` from ``cm``; ModelLacks (one line) before any
+    step where the model lacks what it needs."""
+    if name not in scenario.controllers:
+        raise BenchError(f"controller {name!r} is not one of scenario {scenario.name}'s: "
+                         f"{', '.join(scenario.controllers)}")
+    u_max = scenario.options.get("u_max", _env_u_max(scenario))
+    if name == "energy-shaping":
+        return EnergyShapingControl(cm, u_max, **scenario.law)
+    if name == "mppi":
+        return MPPI(cm, u_max=u_max, dtype=MPC_DTYPE)
+    return CONTROLLERS[name](cm, u_max=u_max)
+
+
+def _env_u_max(scenario: Scenario):
+    from symoden_bench import envs
+    return envs.load(scenario.domain, scenario.env_task).task.u_max
+
+
+# --- the model along the executed path ------------------------------------------------------------
+class TrainingSupport:
+    """Where the training data are: the distance of a point (x, u) to the nearest training point,
+    each coordinate scaled by the training points' standard deviation; a point is ``inside`` when
+    that distance is at most ``radius``, the 99th percentile of the test points' distances (the
+    test set is drawn like the training set, so 1% of in-distribution points fall outside)."""
+
+    def __init__(self, task_name: str):
+        from symoden_bench import data
+        ds = data.load(_tasks.get(task_name))
+
+        def points(split):
+            x = split.x
+            u = np.broadcast_to(split.u[:, None], x.shape[:2] + split.u.shape[-1:])
+            return np.concatenate([x, u], -1).reshape(-1, x.shape[-1] + split.u.shape[-1])
+        train = points(ds.train)
+        self.scale = train.std(0).clip(1e-9)
+        self.train = torch.as_tensor(train / self.scale)
+        self.radius = float(np.quantile(self.distance(points(ds.test)), 0.99))
+
+    def distance(self, xu: np.ndarray, chunk: int = 2048) -> np.ndarray:
+        """Scaled distances (...,) of points xu (..., obs_dim + nu) to the training data (NaN for
+        a non-finite point); brute force in chunks (scipy's cKDTree crashed on these data's many
+        repeated coordinates)."""
+        flat = xu.reshape(-1, xu.shape[-1])
+        d = np.full(len(flat), np.nan)
+        ok = np.nonzero(np.isfinite(flat).all(-1))[0]
+        z = torch.as_tensor(flat[ok] / self.scale)
+        for i in range(0, len(ok), chunk):
+            d[ok[i:i + chunk]] = torch.cdist(z[i:i + chunk], self.train).min(1).values.numpy()
+        return d.reshape(xu.shape[:-1])
+
+
+def path_error(cm: ControlModel, ep: Episodes, support: TrainingSupport | None = None) -> dict:
+    """The model's one-step prediction along the executed path: from each executed x_k under
+    the applied u_k, one RK4 step of dt through the model (one batched call for all N x T steps)
+    against the true x_{k+1}. Returns ``err`` (N, T), the squared error summed over the
+    observation's coordinates (NaN after an episode stopped), ``distance`` (N, T) to the
+    training data and ``inside`` (N, T) bool (with ``support``)."""
+    x0, x1, u = ep.x[:, :-1], ep.x[:, 1:], ep.u
+    N, T, d = x0.shape
+    ok = np.isfinite(x0).all(-1) & np.isfinite(x1).all(-1)
+    xt = torch.as_tensor(np.where(ok[..., None], x0, 0.0).reshape(-1, d))
+    ut = torch.as_tensor(u.reshape(-1, u.shape[-1]))
+    with torch.no_grad():
+        pred = rk4_step(lambda t, x: cm.field_x(x, ut), 0.0, ep.dt, xt).numpy().reshape(N, T, d)
+    err = np.where(ok, ((pred - x1) ** 2).sum(-1), np.nan)
+    out = {"err": err}
+    if support is not None:
+        dist = support.distance(np.concatenate([x0, u], -1))
+        out.update(distance=dist, inside=ok & (dist <= support.radius))
+    return out
+
+
+# --- one cell -----------------------------------------------------------------------------------
+@dataclass
+class Cell:
+    """One (scenario, family, controller) run: its row of results.json, its episodes, and the
+    model's error along their paths."""
+
+    row: dict
+    episodes: Episodes
+    path: dict
+    extra: dict
+    scenario: Scenario
+
+
+def run_cell(scenario: Scenario | str, family: str, controller_name: str, model=None, *,
+             n: int = N_DEFAULT, model_run: str | None = None,
+             support: TrainingSupport | None = None) -> Cell:
+    """Run one cell over seeds 0 ... n - 1. Refusals (TaskMismatch, ModelLacks, BenchError) are
+    raised before any step."""
+    s = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise BenchError(f"n must be an integer >= 1, got {n!r}")
+    cm = control_model(s, family, model)
+    ctrl = controller(s, controller_name, cm)
+    t0 = time.perf_counter()
+    ep = run_episodes(ctrl, s.domain, s.env_task, seeds=range(n), **s.options)
+    wall = time.perf_counter() - t0
+    path = path_error(cm, ep, support)
+    ok = ep.success
+    k = int(ok.sum())
+    row = {"scenario": s.name, "family": family, "controller": controller_name,
+           "model_run": model_run, "n": n, "successes": k, "success_ci": wilson(k, n),
+           "median_time_to_target_s": _median(ep.time_to_target_s[ok]),
+           "median_peak_abs_u": _median(ep.peak_abs_u[ok]),
+           "median_effort": _median(ep.effort[ok]),
+           # the batched call's wall time shared among the N episodes it controls
+           "ms_per_step": ep.ms_per_step / n}
+    err = path["err"]
+    extra = {"ms_per_batched_step": ep.ms_per_step, "wall_s": wall, "dt": ep.dt,
+             "failures": {str(i): f for i, f in enumerate(ep.failure) if f},
+             "median_path_error": _nanmedian(err)}
+    if "inside" in path:
+        inside = path["inside"]
+        valid = np.isfinite(err)
+        extra.update(
+            outside_fraction=float((valid & ~inside).sum() / max(valid.sum(), 1)),
+            median_path_error_inside=_nanmedian(err[valid & inside]),
+            median_path_error_outside=_nanmedian(err[valid & ~inside]),
+            support_radius=support.radius)
+    return Cell(row=row, episodes=ep, path=path, extra=extra, scenario=s)
+
+
+def _nanmedian(a) -> float | None:
+    a = np.asarray(a, dtype=float)
+    a = a[np.isfinite(a)]
+    return None if a.size == 0 else float(np.median(a))
+
+
+# --- the benchmark ------------------------------------------------------------------------------
+def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE, runs=()):
+    """The cells to run, as (scenario, family, controller, ModelRun or None), and those that
+    cannot run, as dicts with ``why`` ('missing' or 'refused') and ``reason`` (one line each).
+    Unknown names raise BenchError."""
+    scenarios = list(scenarios or SCENARIOS)
+    for name, known, what in ((scenarios, SCENARIOS, "scenario"), (families or (), FAMILIES,
+                              "family"), (controllers or (), CONTROLLERS, "controller")):
+        bad = [x for x in name if x not in known]
+        if bad:
+            raise BenchError(f"unknown {what}(s) {', '.join(map(repr, bad))}; known: "
+                             f"{', '.join(known)}")
+    found = find_models(store, runs)
+    todo, skipped = [], []
+    for sname in scenarios:
+        s = SCENARIOS[sname]
+        fams = [f for f in (families or s.families or FAMILIES)
+                if s.families is None or f in s.families]
+        ctrls = [c for c in (controllers or s.controllers) if c in s.controllers]
+        for fam in fams:
+            mr = None if fam == "truth" else found.get((s.model_task, fam))
+            for c in ctrls:
+                cell = {"scenario": sname, "family": fam, "controller": c}
+                if fam != "truth" and mr is None:
+                    skipped.append({**cell, "why": "missing", "reason":
+                                    f"no finished seed-0 {fam} model of task {s.model_task} in "
+                                    f"{store}" + (" or the given runs" if runs else "")})
+                    continue
+                needs = set(CONTROLLERS[c].needs)
+                if fam != "truth":
+                    lacks = needs - capabilities_of(models.get(fam).exposes)
+                    if lacks:
+                        skipped.append({**cell, "why": "refused", "reason":
+                                        f"{c} needs {' and '.join(sorted(lacks))}, which the "
+                                        f"{fam} family does not learn"})
+                        continue
+                todo.append((s, fam, c, mr))
+    return todo, skipped
+
+
+def _rel(p: Path) -> str:
+    try:
+        return str(Path(p).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
+def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
+        n: int = N_DEFAULT, store=REFERENCE_STORE, runs=(), video: bool = True,
+        progress: bool = True) -> list[dict]:
+    """Run the benchmark's cells and write ``out``/results.json ({"rows": [...]}, ROW_KEYS),
+    ``out``/cells.json (per cell: settings, failures, prediction error along the path, missing
+    and refused cells with why), and the report (`symoden_bench.controllers.bench_report`).
+    Returns the rows."""
+    from symoden_bench.controllers import bench_report
+    from symoden_bench.train import write_json
+
+    out = Path(out)
+    todo, skipped = plan(scenarios, families, controllers, store, runs)
+    if not todo:
+        raise BenchError("nothing to run: " + "; ".join(
+            f"{c['scenario']}/{c['family']}/{c['controller']}: {c['reason']}" for c in skipped)
+            if skipped else "nothing to run")
+    out.mkdir(parents=True, exist_ok=True)
+    torch_threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    cells, supports, loaded = [], {}, {}
+    try:
+        for s, fam, c, mr in todo:
+            if s.model_task not in supports:
+                supports[s.model_task] = TrainingSupport(s.model_task)
+            model = None
+            if mr is not None:
+                if mr.path not in loaded:
+                    loaded[mr.path] = mr.load()
+                model = loaded[mr.path]
+            try:
+                cell = run_cell(s, fam, c, model, n=n,
+                                model_run=None if mr is None else _rel(mr.path),
+                                support=supports[s.model_task])
+            except (ModelLacks, TaskMismatch, BenchError) as e:
+                skipped.append({"scenario": s.name, "family": fam, "controller": c,
+                                "why": "refused", "reason": str(e)})
+                continue
+            cell.extra["reference_model"] = None if mr is None else mr.reference
+            cells.append(cell)
+            if progress:
+                r = cell.row
+                print(f"  {r['scenario']} / {fam} / {c}: {r['successes']}/{r['n']} "
+                      f"({cell.extra['wall_s']:.0f} s, {r['ms_per_step']:.3g} ms per step per "
+                      f"episode)", flush=True)
+    finally:
+        torch.set_num_threads(torch_threads)
+    rows = [{k: cell.row[k] for k in ROW_KEYS} for cell in cells]
+    write_json(out / "results.json", {"rows": rows})
+    write_json(out / "cells.json", {
+        "success_rule": SUCCESS_RULE, "n": n, "seeds": list(range(n)),
+        "scenarios": {s.name: {"domain": s.domain, "env_task": s.env_task,
+                               "options": _jsonable(s.options), "law": _jsonable(s.law),
+                               "about": s.about}
+                      for s in {c.scenario.name: c.scenario for c in cells}.values()},
+        "mpc_sizes": _mpc_sizes(),
+        "cells": [{**{k: c.row[k] for k in ("scenario", "family", "controller")}, **c.extra}
+                  for c in cells],
+        "not_run": skipped})
+    bench_report.write(out, cells, skipped, video=video)
+    return rows
+
+
+def _mpc_sizes() -> dict:
+    from symoden_bench.controllers.mpc import SIZES
+    return SIZES
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (tuple, list)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+def _names(values) -> list | None:
+    """Names given as separate words or comma-separated ones; None where not given."""
+    if not values:
+        return None
+    return [w for v in values for w in str(v).split(",") if w.strip()]
+
+
+def command(scenarios=None, families=None, controllers=None, out="control-bench", *,
+            n: int = N_DEFAULT, store=REFERENCE_STORE, runs=(), video: bool = True) -> int:
+    """``symoden-bench control-bench``: run, print one line per cell and per cell not run, and
+    return the exit status (0; BenchError for a request that cannot run at all)."""
+    rows = run(_names(scenarios), _names(families), _names(controllers), out, n=n, store=store,
+               runs=runs, video=video)
+    cells = json.loads((Path(out) / "cells.json").read_text())
+    for c in cells["not_run"]:
+        print(f"  not run: {c['scenario']} / {c['family']} / {c['controller']}: {c['why']}: "
+              f"{c['reason']}", file=sys.stderr)
+    print(f"{len(rows)} cells: {Path(out) / 'results.json'}, report {Path(out) / 'report.md'}")
+    return 0

@@ -1,0 +1,159 @@
+"""The control benchmark's report page: ``report.md`` (the table, what did not run and why),
+``success.png`` (success rates with their 95% Wilson intervals), ``path-SCENARIO.png`` (the
+model's one-step prediction error along the executed path of initial state 0, and that path's
+distance to the training data) and ``video-SCENARIO.mp4`` (initial state 0, every cell's attempt
+side by side, one tile each)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from symoden_bench._io import atomic_path
+
+TILE = (240, 176)
+"""Width, height of a video tile, pixels (multiples of 8, the mp4 encoder's block)."""
+COLUMNS = 4
+"""Tiles per row of the video grid."""
+MAX_FPS = 25.0
+"""Frames per second at most (every k-th control step at dt < 1 / MAX_FPS)."""
+
+
+def _fmt(x, spec=".3g") -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else \
+        format(x, spec)
+
+
+def table(cells) -> str:
+    """The markdown table of the cells."""
+    head = ("| scenario | family | controller | successes | 95% CI | time to target (s) | "
+            "peak \\|u\\| | effort | ms per step | path error in / out of data | "
+            "steps out of data |")
+    lines = [head, "|" + "---|" * 11]
+    for c in cells:
+        r, e = c.row, c.extra
+        lines.append(
+            f"| {r['scenario']} | {r['family']} | {r['controller']} | {r['successes']}/{r['n']} "
+            f"| {r['success_ci'][0]:.2f}-{r['success_ci'][1]:.2f} | "
+            f"{_fmt(r['median_time_to_target_s'])} | {_fmt(r['median_peak_abs_u'])} | "
+            f"{_fmt(r['median_effort'])} | {_fmt(r['ms_per_step'])} | "
+            f"{_fmt(e.get('median_path_error_inside'), '.2g')} / "
+            f"{_fmt(e.get('median_path_error_outside'), '.2g')} | "
+            f"{_fmt(100 * e['outside_fraction'], '.0f') if 'outside_fraction' in e else '-'}% |")
+    return "\n".join(lines)
+
+
+def write(out, cells, skipped, video: bool = True) -> Path:
+    """Write the report into ``out``; returns report.md's path. A video that cannot be rendered
+    (no GL) is noted in the page instead."""
+    from symoden_bench._gl import RenderError
+    from symoden_bench.controllers.bench import SUCCESS_RULE
+
+    out = Path(out)
+    scen = list(dict.fromkeys(c.row["scenario"] for c in cells))
+    success_figure(cells, out / "success.png")
+    parts = ["# Control benchmark", "",
+             f"Success: {SUCCESS_RULE}. Each cell: initial states from seeds "
+             f"0 ... {cells[0].row['n'] - 1}. Medians over the successful episodes. ms per step: "
+             "the controller's wall time per control step, the batch's call shared among its "
+             "episodes. Path error: the model's one-step (dt) prediction from each executed "
+             "state under the applied u against the true next state (squared error summed over "
+             "the observation), median over the steps inside and outside the training data "
+             "(`TrainingSupport`).", "", table(cells), "", "![success rates](success.png)", ""]
+    if skipped:
+        parts += ["Not run:", ""] + [f"- {s['scenario']} / {s['family']} / {s['controller']}: "
+                                     f"{s['why']}: {s['reason']}" for s in skipped] + [""]
+    for name in scen:
+        group = [c for c in cells if c.row["scenario"] == name]
+        parts += [f"## {name}", "", group[0].scenario.about + ".", ""]
+        path_figure(group, out / f"path-{name}.png", name)
+        parts += [f"![prediction error along the path](path-{name}.png)", ""]
+        if video:
+            try:
+                grid_video(group, out / f"video-{name}.mp4")
+                parts += [f"[Video: initial state 0, every attempt](video-{name}.mp4)", ""]
+            except RenderError as e:
+                parts += [f"(no video: {e})", ""]
+    path = out / "report.md"
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text("\n".join(parts))
+    return path
+
+
+def success_figure(cells, path) -> Path:
+    """Success rate per cell with its 95% Wilson interval, one panel per scenario."""
+    from symoden_bench.plots import _pyplot
+    plt = _pyplot()
+    scen = list(dict.fromkeys(c.row["scenario"] for c in cells))
+    fig, axes = plt.subplots(1, len(scen), figsize=(3.2 * len(scen) + 1, 3.4), squeeze=False,
+                             constrained_layout=True)
+    for ax, name in zip(axes[0], scen):
+        group = [c.row for c in cells if c.row["scenario"] == name]
+        rate = np.array([r["successes"] / r["n"] for r in group])
+        lo = rate - np.array([r["success_ci"][0] for r in group])
+        hi = np.array([r["success_ci"][1] for r in group]) - rate
+        ax.bar(range(len(group)), rate, yerr=[lo, hi], capsize=3,
+               color=["k" if r["family"] == "truth" else "C0" for r in group])
+        ax.set_xticks(range(len(group)), [f"{r['family']}\n{r['controller']}" for r in group],
+                      fontsize=7, rotation=30)
+        ax.set(ylim=(0, 1.05), title=name, ylabel="success rate")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def path_figure(group, path, title: str) -> Path:
+    """Initial state 0 of each cell: the one-step prediction error along the executed path
+    (top) and the path's distance to the training data, the support's radius dashed (bottom)."""
+    from symoden_bench.plots import _pyplot
+    plt = _pyplot()
+    fig, (a, b) = plt.subplots(2, 1, figsize=(7, 5), sharex=True, constrained_layout=True)
+    for i, c in enumerate(group):
+        t = c.extra["dt"] * np.arange(c.path["err"].shape[1])
+        label = f"{c.row['family']} / {c.row['controller']}"
+        a.semilogy(t, np.maximum(c.path["err"][0], 1e-16), color=f"C{i}", label=label, lw=1)
+        if "distance" in c.path:
+            b.plot(t, c.path["distance"][0], color=f"C{i}", lw=1)
+    if group and "support_radius" in group[0].extra:
+        b.axhline(group[0].extra["support_radius"], color="k", ls="--", lw=1,
+                  label="edge of the training data")
+        b.legend(frameon=False, fontsize=7)
+    a.set(ylabel="one-step squared error", title=f"{title}: initial state 0")
+    a.legend(frameon=False, fontsize=7)
+    b.set(xlabel="t (s)", ylabel="distance to training data")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def grid_video(group, path) -> Path:
+    """Initial state 0 of every cell in ``group`` (one scenario), rendered side by side, one
+    tile each (COLUMNS per row), each labelled with its family, controller and outcome."""
+    from symoden_bench import render
+    from symoden_bench.control import hold_last_finite
+    from symoden_bench.controllers.bench import control_model
+
+    task = control_model(group[0].scenario, "truth").task
+    dt = group[0].extra["dt"]
+    stride = max(1, math.ceil(1.0 / (dt * MAX_FPS)))
+    tiles = []
+    for c in group:
+        ep = c.episodes
+        q, _ = task.unobserve(ep.x[0])
+        q = hold_last_finite(q, q[0])[::stride]
+        t = dt * np.arange(len(ep.x[0]))[::stride]
+        outcome = ("success" if ep.success[0] else "fail")
+        labels = [f"{c.row['family']} {c.row['controller']} t={tk:4.1f}s {outcome}" for tk in t]
+        tiles.append(render.frames(task.sys, q, labels=labels, width=TILE[0], height=TILE[1]))
+    rows = math.ceil(len(tiles) / COLUMNS)
+    cols = min(COLUMNS, len(tiles))
+    T = tiles[0].shape[0]
+    grid = np.zeros((T, rows * TILE[1], cols * TILE[0], 3), dtype=np.uint8)
+    for i, f in enumerate(tiles):
+        r, k = divmod(i, cols)
+        grid[:, r * TILE[1]:(r + 1) * TILE[1], k * TILE[0]:(k + 1) * TILE[0]] = f
+    return render.write_video(path, grid, fps=1.0 / (dt * stride))

@@ -1,0 +1,130 @@
+"""The control benchmark (symoden_bench.controllers.bench): its results.json schema, the Wilson
+interval, refusals before any step, the model's error along the executed path, the report's
+video grid, and the command line."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shutil
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+import torch
+
+from symoden_bench import models, tasks
+from symoden_bench.cli import main
+from symoden_bench.controllers import ModelLacks, TaskMismatch, bench, bench_report
+from symoden_bench.train import TrainConfig
+
+CHECKPOINT = Path(__file__).parent / "data" / "symoden-pendulum-embed.pt"
+SHORT = dataclasses.replace(bench.SCENARIOS["pendulum-swingup-u2"], name="short",
+                            options={"u_max": 2.0, "time_limit": 1.0})
+"""The pendulum scenario cut to 1 s (20 steps): enough for the machinery, not a swing-up."""
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _fake_run(root: Path, family: str, model, seed: int = 0) -> Path:
+    d = root / "runs" / f"pendulum-embed.{family}.s{seed}"
+    d.mkdir(parents=True)
+    cfg = dataclasses.asdict(TrainConfig(task="pendulum-embed", model=family, seed=seed))
+    (d / "config.json").write_text(json.dumps({"config": cfg}))
+    (d / "status.json").write_text(json.dumps({"status": "finished"}))
+    (d / "history.json").write_text("{}")
+    if isinstance(model, Path):
+        shutil.copy(model, d / "model.pt")
+    else:
+        models.save(model, d / "model.pt")
+    return d
+
+
+def test_wilson_interval_is_the_score_interval():
+    for k, n in [(0, 20), (19, 20), (20, 20), (7, 13)]:
+        lo, hi = bench.wilson(k, n)
+        p, z = k / n, 1.959963984540054
+        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+        assert (lo, hi) == pytest.approx((centre - half, centre + half), abs=1e-12)
+        assert 0 <= lo <= p <= hi <= 1
+    assert bench.wilson(20, 20)[1] == pytest.approx(1.0) and bench.wilson(0, 20)[0] == 0.0
+
+
+def test_a_cell_row_has_exactly_the_schema_and_the_truths_path_error_is_the_integrators():
+    cell = bench.run_cell("pendulum-swingup-u2", "truth", "swingup-lqr", n=3,
+                          support=bench.TrainingSupport("pendulum-embed"))
+    r = cell.row
+    assert tuple(r) == bench.ROW_KEYS
+    assert isinstance(r["successes"], int) and r["successes"] == 3 and r["n"] == 3
+    assert r["success_ci"][0] < 1 and r["model_run"] is None
+    assert 2.0 < r["median_time_to_target_s"] < 10 and r["median_peak_abs_u"] <= 2.0 + 1e-12
+    # the truth's one-step prediction is RK4 at dt against MuJoCo's RK4 at dt / 4
+    err = cell.path["err"]
+    assert err.shape == (3, 200) and np.nanmax(err) < 1e-6
+    # the swing-up leaves the training data for part of its path (the fast pass over the top)
+    assert 0 < cell.extra["outside_fraction"] < 0.5
+
+
+def test_medians_are_null_where_nothing_succeeded():
+    # no swing-up at |u| <= 2 takes less than 2 s: none succeeds in a 1 s episode
+    cell = bench.run_cell(SHORT, "truth", "mppi", n=2)
+    assert cell.row["successes"] == 0
+    assert cell.row["median_time_to_target_s"] is None and cell.row["median_effort"] is None
+    assert cell.row["success_ci"][0] == 0.0
+
+
+def test_refused_before_any_step_with_one_line():
+    naive = models.build("naive", tasks.get("pendulum-embed"), hidden=(8,))
+    with pytest.raises(ModelLacks, match="naive") as e:
+        bench.run_cell(SHORT, "naive", "swingup-lqr", naive, n=2)
+    assert "\n" not in str(e.value)
+    other = models.build("symoden", tasks.get("cartpole"))
+    with pytest.raises(TaskMismatch, match="another task") as e:
+        bench.run_cell(SHORT, "symoden", "swingup-lqr", other, n=2)
+    assert "\n" not in str(e.value)
+    with pytest.raises(bench.BenchError, match="not one of scenario"):
+        bench.run_cell("pendulum-swingup", "truth", "mppi", n=2)
+
+
+def test_video_grid_has_one_tile_per_attempt(tmp_path):
+    cells = [bench.run_cell(SHORT, "truth", c, n=1) for c in ("swingup-lqr", "mppi")]
+    path = bench_report.grid_video(cells, tmp_path / "grid.mp4")
+    frames = iio.imread(path, index=None)
+    w, h = bench_report.TILE
+    assert frames.shape[:3] == (21, h, 2 * w)
+    left, right = frames[:, :, :w].astype(float), frames[:, :, w:].astype(float)
+    assert np.abs(left - right).mean() > 0.1            # two attempts, two pictures
+
+
+def test_command_line_writes_results_and_report(tmp_path, capsys):
+    store = tmp_path / "store"
+    _fake_run(store, "symoden", CHECKPOINT)
+    _fake_run(store, "naive", models.build("naive", tasks.get("pendulum-embed"), hidden=(8,)))
+    _fake_run(store, "geometric", CHECKPOINT, seed=1)           # not seed 0: not a reference
+    out = tmp_path / "out"
+    rc = main(["control-bench", "--scenarios", "pendulum-swingup-u2", "--families", "truth",
+               "symoden,naive,geometric", "--controllers", "swingup-lqr", "--n", "2",
+               "--store", str(store), "--no-video", "--out", str(out)])
+    assert rc == 0
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    assert list(json.loads((out / "results.json").read_text())) == ["rows"]
+    assert [(r["family"], r["successes"]) for r in rows] == [("truth", 2), ("symoden", 2)]
+    assert all(tuple(r) == bench.ROW_KEYS for r in rows)
+    assert rows[1]["model_run"].endswith("pendulum-embed.symoden.s0")
+    not_run = {c["family"]: c for c in json.loads((out / "cells.json").read_text())["not_run"]}
+    assert not_run["naive"]["why"] == "refused" and not_run["geometric"]["why"] == "missing"
+    err = capsys.readouterr().err
+    assert "naive / swingup-lqr: refused" in err and "geometric / swingup-lqr: missing" in err
+    report = (out / "report.md").read_text()
+    assert "| pendulum-swingup-u2 | symoden | swingup-lqr | 2/2 |" in report
+    assert (out / "success.png").stat().st_size > 0
+    assert main(["control-bench", "--scenarios", "nope", "--out", str(out)]) == 1
