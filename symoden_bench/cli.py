@@ -638,11 +638,11 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--run", metavar="RUN_DIR", help="a trained SymODEN run of the scenario's task")
     c.add_argument("--u-limit", type=float, help="actuator limit |u| <= U (default: none)")
     c.add_argument("--K-d", type=float, dest="K_d",
-                   help="damping gain (default: the scenario's, in README's Control section)")
+                   help="damping gain (default: the scenario's, in docs/control.md)")
     c.add_argument("--damping", choices=["p", "v"],
-                   help="damping on the momentum p = M dq/dt or on v = dq/dt (default: the "
-                        "scenario's, p: the gain then means the same whatever the scale beta of "
-                        "a learned model)")
+                   help="damping on v = dq/dt or on the momentum p = M dq/dt (default: the "
+                        "scenario's, dq/dt; a learned model's K_d on dq/dt acts as K_d times its "
+                        "scale beta, on p as K_d whatever beta)")
     c.add_argument("--video", metavar="FILE", help="write a video (.mp4 or .gif)")
     c.add_argument("--ghost", action="store_true",
                    help="in the video, the learned model's open-loop prediction as a ghost")

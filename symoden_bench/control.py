@@ -176,23 +176,28 @@ class Scenario:
     tol: float = 0.05
 
 
-# Pendulum: the paper's K_d = 3 on dq/dt, written as K_d = 3 / M = 9 on p. For the true model the
-# two are the same u; for a model learned from velocities (M^-1, V, g known only up to the scale
-# beta) damping on the learned p is the one that keeps the same gain in true units, whatever beta
-# (K_d on dq/dt would act as K_d * beta). Acrobot: the public code's K_d = 1 on dq/dt leaves it
-# swinging +-0.3 rad about upright after the 20 s (measured; the paper notes q2 "a little away
-# from zero"); K_d = 2 on p (beta-invariant too) settles it to 1e-6 rad by then, within 0.05 rad
-# from 8.3 s.
+# Damping on dq/dt, as the paper's footnote to its damping term has it for velocity data; p (the
+# momentum M dq/dt) is the option (`damping_on="p"`). A model learned from velocities knows M^-1,
+# V and g only up to its scale beta (M^-1 = beta M^-1_true, V = V_true / beta + c, g = g_true /
+# beta), so its law's K_d on dq/dt acts as K_d * beta in true units (K_d on p would act as K_d
+# whatever beta): each learned run's beta is in its metrics.json ("learned"). Gains, measured on
+# the true model (success: within 0.05 of the target, held 1 s, by the end):
+# - pendulum: the paper's K_d = 3 on dq/dt (= 9 on p, M = 1/3): 7.3 s to target, peak |u| 5.2;
+# - cartpole: K_d = 2 on dq/dt: 4.4 s, peak 4.5 (1 on dq/dt: 6.3 s; 3: not settled in the 8 s);
+# - acrobot: K_d = 4 on dq/dt, the smallest integer gain that settles within the 20 s: 14.55 s,
+#   peak 34.9 N m (1, the public code's: +-0.29 rad at the end; 2: 0.07 rad; 3: 19.2 s). On p,
+#   K_d = 2 settles from 8.3 s with peak 18 N m: damping on p is kinder to the acrobot, whose M
+#   at hanging is large.
 SCENARIOS = {
     "pendulum-swingup": Scenario("pendulum-swingup", "pendulum-embed",
-                                 {"K_d": 9.0, "a": -1.0, "damping_on": "p"}, (0.0016,), (0.0,),
+                                 {"K_d": 3.0, "a": -1.0, "damping_on": "v"}, (0.0016,), (0.0,),
                                  (np.pi,), 200),
     "cartpole-fa-upright": Scenario(
         "cartpole-fa-upright", "cartpole-fa",
         {"K_d": 2.0, "a": -1.0, "K_p": np.diag([1.0, 0.0]), "q_target": np.zeros(2),
-         "damping_on": "p"}, (1.0, 2.0), (0.0, 0.0), (0.0, 0.0), 400),
+         "damping_on": "v"}, (1.0, 2.0), (0.0, 0.0), (0.0, 0.0), 400),
     "acrobot-fa-upright": Scenario("acrobot-fa-upright", "acrobot-fa",
-                                   {"K_d": 2.0, "a": -1.0, "damping_on": "p"}, (0.05, 0.0),
+                                   {"K_d": 4.0, "a": -1.0, "damping_on": "v"}, (0.05, 0.0),
                                    (0.0, 0.0), (np.pi, 0.0), 400),
 }
 

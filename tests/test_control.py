@@ -24,17 +24,26 @@ def test_analytic_controller_reaches_the_target(name):
     assert run.q.shape == (s.steps + 1, len(s.q0)) and run.u.shape[0] == s.steps
 
 
-def test_learned_symoden_swings_the_pendulum_up():
+def test_learned_symoden_swings_the_pendulum_up_once_its_beta_is_taken_into_the_gain():
+    """With damping on dq/dt a learned law's K_d acts as K_d * beta: the checkpoint's beta = 3.6
+    turns the paper's K_d = 3 into 10.8, which holds the pendulum near hanging for the 10 s;
+    K_d = 3 / beta on dq/dt (the true 3) swings it up, beyond every control the training saw."""
+    from symoden_bench import metrics
     model = models.load(CHECKPOINT)
-    run = control.run_scenario("pendulum-swingup", model=model)
+    beta = metrics.learned_functions(model, tasks.get("pendulum-embed"))["beta"]
+    assert 3 < beta < 4
+    overdamped = control.run_scenario("pendulum-swingup", model=model)
+    assert not overdamped.summary["success"] and overdamped.summary["peak_abs_u"] < 2
+    run = control.run_scenario("pendulum-swingup", model=model, K_d=3.0 / beta)
     assert run.summary["success"], run.summary
     assert abs(control.wrap(run.q[-1, 0] - np.pi)) < 0.05
     assert run.summary["peak_abs_u"] > 2.0          # beyond every control the training saw
 
 
-def test_the_law_is_blind_to_the_scale_beta(rng):
+def test_damping_on_p_is_blind_to_the_scale_beta_and_on_dq_dt_scales_by_it(rng):
     """A model whose M^-1, V, g are the truth rescaled by beta (what velocity data allow) gives
-    the analytic controller's u exactly, with damping on p."""
+    the analytic controller's u exactly with damping on p; with damping on dq/dt its K_d acts as
+    K_d * beta."""
     task = tasks.get("pendulum-embed")
     model = true_symoden(task)
     M, V, g = model.M_inv_net.fn, model.V_net.fn, model.g_net.fn
@@ -42,13 +51,20 @@ def test_the_law_is_blind_to_the_scale_beta(rng):
     model.M_inv_net.fn = lambda y: beta * M(y)
     model.V_net.fn = lambda y: V(y) / beta + 1.0
     model.g_net.fn = lambda y: g(y) / beta
-    law = control.SCENARIOS["pendulum-swingup"].law
-    learned = control.learned_controller(model, task, **law)
-    analytic = control.analytic_controller(task.sys, **law)
     q = rng.uniform(-np.pi, np.pi, (16, 1))
     v = rng.uniform(-3, 3, (16, 1))
-    np.testing.assert_allclose(learned(q, v), analytic(q, v), rtol=1e-10, atol=1e-10)
+    on_p = {"K_d": 9.0, "a": -1.0, "damping_on": "p"}
+    np.testing.assert_allclose(control.learned_controller(model, task, **on_p)(q, v),
+                               control.analytic_controller(task.sys, **on_p)(q, v),
+                               rtol=1e-10, atol=1e-10)
+    law = control.SCENARIOS["pendulum-swingup"].law
+    assert (law["K_d"], law["damping_on"]) == (3.0, "v")
+    scaled = {**law, "K_d": law["K_d"] * beta}
+    np.testing.assert_allclose(control.learned_controller(model, task, **law)(q, v),
+                               control.analytic_controller(task.sys, **scaled)(q, v),
+                               rtol=1e-10, atol=1e-10)
     # the analytic law is the paper's: u = 2 dV/dq - 3 qdot for the pendulum (g = 1)
+    analytic = control.analytic_controller(task.sys, **law)
     np.testing.assert_allclose(analytic(q, v), 2 * 5 * np.sin(q) - 3 * v, atol=1e-12)
 
 
@@ -87,13 +103,15 @@ def test_a_ghost_that_blows_up_stops_where_it_did():
 
 
 def test_damping_can_be_given_on_p_or_on_dq_dt():
-    """The pendulum's default, K_d = 9 on p, is K_d = 3 on dq/dt (M = m l^2 = 1/3): the same closed
-    loop to round-off; the summary says which damping ran."""
-    on_p = control.run_scenario("pendulum-swingup")
-    on_v = control.run_scenario("pendulum-swingup", K_d=3.0, damping_on="v")
+    """The pendulum's default, the paper's K_d = 3 on dq/dt, is K_d = 9 on p (M = m l^2 = 1/3): the
+    same closed loop to round-off; the summary says which damping ran."""
+    on_v = control.run_scenario("pendulum-swingup")
+    on_p = control.run_scenario("pendulum-swingup", K_d=9.0, damping_on="p")
     np.testing.assert_allclose(on_v.q, on_p.q, atol=1e-9)
-    assert (on_p.summary["K_d"], on_p.summary["damping_on"]) == (9.0, "p")
     assert (on_v.summary["K_d"], on_v.summary["damping_on"]) == (3.0, "v")
+    assert (on_p.summary["K_d"], on_p.summary["damping_on"]) == (9.0, "p")
+    assert control.result_name("pendulum-swingup", on_p.summary) == \
+        "pendulum-swingup-damping-p-Kd9"
     weak = control.run_scenario("pendulum-swingup", K_d=0.0)     # no damping: it never settles
     assert not weak.summary["success"]
     with pytest.raises(ValueError, match="K_d must be a finite number >= 0"):

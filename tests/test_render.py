@@ -105,10 +105,10 @@ def test_cli_control_writes_plot_and_video(tmp_path, capsys):
     assert main(["control", "--scenario", "cartpole-fa-upright", "--plot", str(plot),
                  "--video", str(video)]) == 0
     out = capsys.readouterr().out
-    assert "success: True" in out and "peak |u|" in out and "K_d = 2 on p" in out
+    assert "success: True" in out and "peak |u|" in out and "K_d = 2 on dq/dt" in out
     assert plot.read_bytes()[:4] == b"\x89PNG"
     assert iio.imread(video, index=None).shape[0] == 401
-    assert main(["control", "--scenario", "cartpole-fa-upright", "--damping", "v"]) == 0
-    assert "K_d = 2 on dq/dt" in capsys.readouterr().out
+    assert main(["control", "--scenario", "cartpole-fa-upright", "--damping", "p"]) == 0
+    assert "K_d = 2 on p" in capsys.readouterr().out
     with pytest.raises(SystemExit):                     # no scenario for the underactuated task
         main(["control", "--task", "cartpole", "--plot", str(plot)])

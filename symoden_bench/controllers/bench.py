@@ -409,6 +409,8 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
                                 "why": "refused", "reason": str(e)})
                 continue
             cell.extra["reference_model"] = None if mr is None else mr.reference
+            if s.law:
+                cell.extra.update(_damping(s.law, mr))
             cells.append(cell)
             if progress:
                 r = cell.row
@@ -431,6 +433,20 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
         "not_run": skipped})
     bench_report.write(out, cells, skipped, video=video)
     return rows
+
+
+def _damping(law: dict, mr: ModelRun | None) -> dict:
+    """The energy-shaping law's damping, and for a learned model its beta (from the run's
+    metrics.json) and what K_d acts as in true units: K_d beta on dq/dt, K_d on p."""
+    out = {"K_d": law["K_d"], "damping_on": law.get("damping_on", "v")}
+    if mr is not None:
+        try:
+            beta = json.loads((mr.path / "metrics.json").read_text())["learned"]["beta"]
+        except (OSError, ValueError, KeyError):
+            return out
+        out.update(beta=beta, K_d_in_true_units=law["K_d"] * (beta if out["damping_on"] == "v"
+                                                                else 1.0))
+    return out
 
 
 def _mpc_sizes() -> dict:
