@@ -8,7 +8,6 @@ import signal
 import sys
 import time
 
-import numpy as np
 
 
 def _data(args) -> int:
@@ -167,7 +166,7 @@ def _check_writable(*paths) -> None:
 
 def _control(args) -> int:
     from symoden_bench import control, tasks
-    from symoden_bench.train import load_run, write_json
+    from symoden_bench.train import load_run
 
     _check_writable(args.video, args.plot)
     name = args.scenario or control.SCENARIO_OF_TASK.get(args.task)
@@ -194,12 +193,11 @@ def _control(args) -> int:
           f"{summ['hold_s']} s); time to target: {summ['time_to_target_s']} s")
     print(f"  final error {summ['final_error']:.3g}, final speed {summ['final_speed']:.3g}, "
           f"peak |u| {summ['peak_abs_u']:.3g}, effort {summ['effort']:.4g}")
+    written = control.record(result, name, run_dir=run.path if run else None, plot=args.plot,
+                             video=args.video, model=run.model if args.ghost else None,
+                             title=f"{name} ({source})")
     if run is not None:
-        path = run.path / f"control-{control.result_name(name, summ)}.json"
-        write_json(path, summ)
-        print(f"  summary: {path}")
-    control.record(result, name, plot=args.plot, video=args.video,
-                   model=run.model if args.ghost else None, title=f"{name} ({source})")
+        print(f"  summary: {written['path']}")
     if args.plot:
         print(f"  plot: {args.plot}")
     if args.video:
@@ -215,30 +213,19 @@ def _control_bench(args) -> int:
 
 
 def _render(args) -> int:
-    from symoden_bench import data, metrics, render, tasks
+    from symoden_bench import render, tasks
     from symoden_bench.train import load_run
 
     _check_writable(args.out)
     task = tasks.get(args.task)
-    ds = data.load(task)
-    k = args.index
-    if not 0 <= k < len(ds.test.x):
-        raise ValueError(f"--index must be in 0..{len(ds.test.x) - 1}, got {k}")
-    steps = args.steps or task.prediction_points - 1
-    q, v = task.sys.simulate(ds.test.q[k:k + 1, 0], ds.test.v[k:k + 1, 0], ds.test.u[k:k + 1],
-                             steps, task.dt)
-    ghost = None
-    if args.run:
-        run = load_run(args.run)
-        if run.config.task != task.name:
-            raise ValueError(f"the run is of task {run.config.task}, not {task.name}")
-        ghost = metrics.predicted_q(run.model, task, q[0, 0], v[0, 0], ds.test.u[k], steps)
-    t = task.dt * np.arange(steps + 1)
-    video = render.frames(task.sys, q[0], ghost_q=ghost,
-                          labels=render.time_labels(t, np.repeat(ds.test.u[k:k + 1], steps, 0)))
+    run = load_run(args.run) if args.run else None
+    if run is not None and run.config.task != task.name:
+        raise ValueError(f"the run is of task {run.config.task}, not {task.name}")
+    video, u, steps = render.test_trajectory(task, args.index, args.steps,
+                                             model=run.model if run else None)
     render.write_video(args.out, video, fps=1 / task.dt)
-    print(f"{task.id} test trajectory {k} (u = {ds.test.u[k].tolist()}), {steps} steps"
-          + (", learned prediction as the translucent ghost" if ghost is not None else "")
+    print(f"{task.id} test trajectory {args.index} (u = {u.tolist()}), {steps} steps"
+          + (", learned prediction as the translucent ghost" if run is not None else "")
           + f": {args.out} ({len(video)} frames)")
     return 0
 

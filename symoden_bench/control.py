@@ -113,22 +113,49 @@ class ClosedLoop:
     summary: dict = field(default_factory=dict)
 
 
+ENV_OF_SYSTEM = {"pendulum": ("pendulum", "swingup"), "cartpole": ("cartpole", "swingup"),
+                 "acrobot": ("acrobot", "swingup"), "cartpole-fa": ("cartpole-fa", "upright"),
+                 "acrobot-fa": ("acrobot-fa", "upright")}
+"""The `symoden_bench.envs` environment (domain, task) that steps each system under control."""
+
+
+def environment(system, q0, v0, steps: int, dt: float, u_limit: float | None = None):
+    """The environment of ``system`` (`ENV_OF_SYSTEM`) started exactly at q0, v0 (no
+    perturbation), ``steps`` control steps of ``dt`` (its task's), actuator limit ``u_limit``
+    (None: MAX_CTRL, what MuJoCo accepts)."""
+    from symoden_bench import envs
+    if system.name not in ENV_OF_SYSTEM:
+        raise ValueError(f"no environment steps system {system.name!r}; known: "
+                         f"{', '.join(ENV_OF_SYSTEM)}")
+    domain, task = ENV_OF_SYSTEM[system.name]
+    env = envs.load(domain, task, q0=q0, v0=v0, init_noise=0.0, time_limit=steps * dt,
+                    u_max=MAX_CTRL if u_limit is None else u_limit)
+    if not np.isclose(env.control_timestep(), dt, rtol=1e-12):
+        raise ValueError(f"dt = {dt} s is not the control step {env.control_timestep()} s of the "
+                         f"{domain} {task} environment")
+    return env
+
+
 def run_closed_loop(system, controller, q0, v0, steps: int, dt: float, q_target,
                     u_limit: float | None = None, tol: float = 0.05, hold: float = 1.0) -> ClosedLoop:
-    """Simulate the MJCF system under ``controller`` read every dt (zero-order hold), optional
-    actuator limit |u| <= u_limit. Success: within ``tol`` (rad or m, and per s) of the target,
-    angles wrapped, for the last ``hold`` seconds and at the end."""
+    """Drive the system's environment (`environment`: `symoden_bench.envs`, the MJCF physics
+    stepped at dt, zero-order hold) with ``controller`` (q, v (1, nq) -> u (1, nu)) read every
+    dt, optional actuator limit |u| <= u_limit. Success: within ``tol`` (rad or m, and per s) of
+    the target, angles wrapped, for the last ``hold`` seconds and at the end. A non-finite or
+    diverging u, or a rule of the task broken (the cart's range), raises, naming the step."""
     if u_limit is not None and not (isinstance(u_limit, (int, float, np.number))
                                     and np.isfinite(u_limit) and u_limit > 0):
         raise ValueError(f"u_limit must be a finite number > 0, got {u_limit!r}")
     if not (np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
+    env = environment(system, q0, v0, steps, dt, u_limit)
+    env.reset()
     q = np.empty((steps + 1, system.nq))
     v = np.empty((steps + 1, system.nq))
     u = np.empty((steps, system.nu))
-    q[0], v[0] = q0, v0
+    q[0], v[0] = env.physics.state_qv()
     for k in range(steps):
-        uk = controller(q[k:k + 1], v[k:k + 1])[0]
+        uk = np.asarray(controller(q[k:k + 1], v[k:k + 1])[0], dtype=np.float64)
         if not np.all(np.isfinite(uk)):
             raise FloatingPointError(f"the controller gave a non-finite u = {uk} at step {k}")
         if np.abs(uk).max() > MAX_CTRL:
@@ -136,15 +163,17 @@ def run_closed_loop(system, controller, q0, v0, steps: int, dt: float, q_target,
             raise FloatingPointError(f"the controller diverged at step {k} (t = {k * dt:g} s): "
                                      f"|u| = {np.abs(uk).max():.3g}, beyond the {MAX_CTRL:g} "
                                      f"MuJoCo accepts")
-        if u_limit is not None:
-            uk = np.clip(uk, -u_limit, u_limit)
-        u[k] = uk
-        qs, vs = system.simulate(q[k:k + 1], v[k:k + 1], uk[None], 1, dt)
-        q[k + 1], v[k + 1] = qs[0, 1], vs[0, 1]
+        u[k] = np.clip(uk, -env.task.u_max, env.task.u_max)       # what the environment applies
+        ts = env.step(u[k])
+        q[k + 1], v[k + 1] = env.physics.state_qv()
         if not (np.all(np.isfinite(q[k + 1])) and np.all(np.isfinite(v[k + 1]))):
             raise FloatingPointError(f"the closed loop diverged at step {k} (t = {k * dt:g} s): "
                                      f"the state became non-finite under |u| = "
                                      f"{np.abs(uk).max():.3g}")
+        if ts.last() and k < steps - 1:
+            raise RuntimeError(f"the episode ended at step {k} (t = {(k + 1) * dt:g} s): "
+                               f"{system.name} left the task's range (|x| <= "
+                               f"{getattr(env.task, 'cart_limit', float('nan')):g} m)")
     t = dt * np.arange(steps + 1)
     err = q - np.asarray(q_target)
     err = np.where(np.asarray(system.angular, dtype=bool), wrap(err), err)
@@ -262,25 +291,63 @@ def hold_last_finite(q: np.ndarray, q0) -> np.ndarray:
     return q
 
 
-def record(result: ClosedLoop, name: str, *, plot=None, video=None, model=None,
-           title: str = "") -> None:
-    """Write a closed loop of scenario ``name`` as a figure of its states and controls (``plot``,
-    .png) and a video (``video``, .mp4 or .gif) with the time and u overlaid; with ``model``, the
-    model's open-loop prediction is drawn as a translucent ghost. Either path may be None."""
-    from symoden_bench import tasks
+def record(result: ClosedLoop, name: str, *, run_dir=None, plot=None, video=None, model=None,
+           title: str = "", render_errors: str = "raise") -> dict:
+    """Write a closed loop of scenario ``name``, the one way every caller records control: a
+    figure of its states and controls (``plot``, .png), a video with the time and u overlaid
+    (``video``, .mp4 or .gif; with ``model``, its open-loop prediction as a translucent ghost)
+    and, with ``run_dir`` (a run's folder), the summary as that run's control result
+    (`store.control_json` under `result_name`), written last. ``plot`` and ``video``: a path,
+    True (the run folder's own names, `store.control_plot` / `control_video`) or None.
+    ``render_errors="record"``: a video that cannot be rendered (no GL) is noted in the summary
+    as ``video_error`` instead of raising. Returns the summary (with ``path`` where written)."""
+    from symoden_bench import store, tasks
+    from symoden_bench._gl import RenderError
+    from symoden_bench._io import write_json
+
+    summary = dict(result.summary)
+    rname = result_name(name, summary) if "K_d" in summary else name
+    if plot is True or video is True:
+        if run_dir is None:
+            raise ValueError("plot=True or video=True writes into a run's folder: give run_dir")
+        plot = store.control_plot(run_dir, rname) if plot is True else plot
+        video = store.control_video(run_dir, rname) if video is True else video
     task = tasks.get(SCENARIOS[name].task)
     if plot is not None:
         from symoden_bench import plots
         plots.control_figure(result, task.sys.coordinates, task.sys.controls, plot, title,
                              angular=task.sys.angular)
     if video is not None:
-        from symoden_bench import render
-        from symoden_bench.metrics import predicted_q
-        ghost = None
-        if model is not None:
-            ghost = hold_last_finite(
-                predicted_q(model, task, result.q[0], result.v[0], result.u, len(result.u)),
-                result.q[0])
-        frames = render.frames(task.sys, result.q, ghost_q=ghost,
-                               labels=render.time_labels(result.t, result.u))
-        render.write_video(video, frames, fps=1 / task.dt)
+        try:
+            _write_video(result, task, video, model)
+        except RenderError as e:
+            if render_errors != "record":
+                raise
+            summary["video_error"] = str(e)
+    if run_dir is not None:
+        path = store.control_json(run_dir, rname)
+        write_json(path, summary)
+        summary["path"] = str(path)
+    return summary
+
+
+def record_error(run_dir, name: str, error: BaseException) -> None:
+    """Record a controller of scenario ``name`` that could not run (diverged, singular) as the
+    run's control result: ``{"success": false, "error": ...}``."""
+    from symoden_bench import store
+    from symoden_bench._io import write_json
+    write_json(store.control_json(run_dir, name),
+               {"success": False, "error": f"{type(error).__name__}: {error}"})
+
+
+def _write_video(result: ClosedLoop, task, path, model=None) -> None:
+    from symoden_bench import render
+    from symoden_bench.metrics import predicted_q
+    ghost = None
+    if model is not None:
+        ghost = hold_last_finite(
+            predicted_q(model, task, result.q[0], result.v[0], result.u, len(result.u)),
+            result.q[0])
+    frames = render.frames(task.sys, result.q, ghost_q=ghost,
+                           labels=render.time_labels(result.t, result.u))
+    render.write_video(path, frames, fps=1 / task.dt)

@@ -3,9 +3,13 @@
 translucent ghost of a second configuration (a learned model's open-loop prediction) beside the
 true system, written as mp4 (imageio-ffmpeg) or gif. A video file appears only when complete.
 
-    >>> from symoden_bench import render, systems
-    >>> frames = render.frames(systems.load("pendulum"), q, ghost_q=q_pred, labels=labels)
+    >>> from symoden_bench import envs, render, systems
+    >>> frames = render.frames(envs.load("pendulum", "swingup"), q, ghost_q=q_pred, labels=labels)
+    >>> frames = render.frames(systems.load("pendulum"), q)     # the same, through its environment
     >>> render.write_video("swingup.mp4", frames, fps=20)
+
+The scene is the physics of the system's environment (`symoden_bench.envs`, a dm_control
+`Physics` of the project's MJCF): what is drawn is what the controllers step.
 """
 
 from __future__ import annotations
@@ -41,18 +45,30 @@ def _label(frame: np.ndarray, text: str) -> np.ndarray:
     return np.asarray(img)
 
 
-def frames(system, q, *, ghost_q=None, labels=None, width: int = 480, height: int = 360,
+def mj_model(source):
+    """The ``mujoco.MjModel`` to draw: of a dm_control environment or `Physics`
+    (`symoden_bench.envs`), or of a system (`symoden_bench.systems`) through its environment's
+    Physics, the same MJCF file."""
+    physics = getattr(source, "physics", source)
+    if hasattr(getattr(physics, "model", None), "ptr"):
+        return physics.model.ptr
+    from symoden_bench.envs import Physics
+    return Physics.of_system(source.name).model.ptr
+
+
+def frames(source, q, *, ghost_q=None, labels=None, width: int = 480, height: int = 360,
            camera: str = "front") -> np.ndarray:
-    """RGB frames (T, height, width, 3) uint8 of configurations q (T, nq); ``ghost_q`` (T, nq)
-    drawn translucent in the same scene; ``labels`` one string per frame, top left."""
+    """RGB frames (T, height, width, 3) uint8 of configurations q (T, nq) of ``source`` (an
+    environment, its physics, or a system: `mj_model`); ``ghost_q`` (T, nq) drawn translucent in
+    the same scene; ``labels`` one string per frame, top left."""
+    m = mj_model(source)
     q = np.asarray(q, dtype=np.float64)
-    if q.ndim != 2 or q.shape[1] != system.nq:
-        raise ValueError(f"q must have shape (T, {system.nq}), got {q.shape}")
+    if q.ndim != 2 or q.shape[1] != m.nq:
+        raise ValueError(f"q must have shape (T, {m.nq}), got {q.shape}")
     if ghost_q is not None and np.shape(ghost_q) != q.shape:
         raise ValueError(f"ghost_q must have the shape of q {q.shape}, got {np.shape(ghost_q)}")
     if labels is not None and len(labels) != len(q):
         raise ValueError(f"{len(labels)} labels for {len(q)} frames")
-    m = system.model
     d, g = mujoco.MjData(m), mujoco.MjData(m)
     opt, pert = mujoco.MjvOption(), mujoco.MjvPerturb()
     out = np.empty((len(q), height, width, 3), dtype=np.uint8)
@@ -111,3 +127,24 @@ def time_labels(t, u=None) -> list[str]:
             text += "   u = " + ", ".join(f"{x:+.2f}" for x in uk)
         out.append(text)
     return out
+
+
+def test_trajectory(task, index: int = 0, steps: int | None = None, model=None, **size):
+    """Frames of test trajectory ``index`` of ``task``'s dataset (the MuJoCo ground truth from its
+    initial state under its constant u, ``steps`` of dt; default the prediction length), a trained
+    ``model``'s open-loop prediction as the ghost. Returns (frames, u (nu,), steps)."""
+    from symoden_bench import data, metrics
+    ds = data.load(task)
+    k = index
+    if not 0 <= k < len(ds.test.x):
+        raise ValueError(f"--index must be in 0..{len(ds.test.x) - 1}, got {k}")
+    steps = steps or task.prediction_points - 1
+    u = ds.test.u[k]
+    q, v = task.sys.simulate(ds.test.q[k:k + 1, 0], ds.test.v[k:k + 1, 0], u[None], steps,
+                             task.dt)
+    ghost = None if model is None else metrics.predicted_q(model, task, q[0, 0], v[0, 0], u,
+                                                           steps)
+    t = task.dt * np.arange(steps + 1)
+    video = frames(task.sys, q[0], ghost_q=ghost,
+                   labels=time_labels(t, np.repeat(u[None], steps, 0)), **size)
+    return video, u, steps

@@ -260,7 +260,6 @@ def control_runs(specs: list[RunSpec], out: Path, *, video: bool = True,
     with a control result are left alone. A controller that diverges, or a video that cannot be
     rendered (no GL), is recorded in the json and the sweep goes on. Returns the ids done now."""
     from symoden_bench import control, models
-    from symoden_bench._gl import RenderError
     from symoden_bench.train import load_run
 
     todo = []
@@ -290,18 +289,11 @@ def control_runs(specs: list[RunSpec], out: Path, *, video: bool = True,
         try:
             result = control.run_scenario(name, model=run.model)
         except Exception as e:        # a diverging or singular controller: recorded, go on
-            write_json(d / f"control-{name}.json",
-                       {"success": False, "error": f"{type(e).__name__}: {e}"})
+            control.record_error(d, name, e)
         else:
-            summary = dict(result.summary)
-            title = f"{name} ({run.config.model}, {spec_id})"
-            control.record(result, name, plot=d / f"control-{name}.png", title=title)
-            if video:
-                try:
-                    control.record(result, name, video=d / f"{name}.mp4", model=run.model)
-                except RenderError as e:
-                    summary["video_error"] = str(e)
-            write_json(d / f"control-{name}.json", summary)
+            control.record(result, name, run_dir=d, plot=True, video=video or None,
+                           model=run.model, title=f"{name} ({run.config.model}, {spec_id})",
+                           render_errors="record")
         if bar is not None:
             bar.update(1)
             bar.set_postfix_str(f"{name}: {spec_id}")

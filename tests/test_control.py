@@ -1,7 +1,9 @@
-"""Energy-shaping control in the MuJoCo loop: the analytic controllers reach the paper's targets,
-a controller synthesised from a trained SymODEN swings the pendulum up, and the law is blind to
-the unobservable scale beta of a model learned from velocities."""
+"""Energy-shaping control in the MuJoCo loop (the environments of symoden_bench.envs): the
+analytic controllers reach the paper's targets, a controller synthesised from a trained SymODEN
+swings the pendulum up once its gain allows for the unobservable scale beta, damping on p is
+blind to beta, and one function records a run's control result."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -127,3 +129,35 @@ def test_an_angle_one_turn_round_is_drawn_against_that_turn():
                                (np.pi, -2 * np.pi))
     np.testing.assert_allclose(nearest_turn((0.0, 0.0), (7.0, 6.2), (False, True)),
                                (0.0, 2 * np.pi))
+
+
+def test_the_closed_loop_steps_the_environment_and_stops_at_its_rules():
+    """run_closed_loop drives `symoden_bench.envs` (one way to step the true system): the same
+    states as MuJoCo's own rollout under the same controls, and a cart pushed off the rail ends
+    it with an error naming the step."""
+    s = control.SCENARIOS["pendulum-swingup"]
+    task = tasks.get(s.task)
+    run = control.run_closed_loop(task.sys, control.analytic_controller(task.sys, **s.law),
+                                  s.q0, s.v0, 60, task.dt, s.q_target)
+    q, v = task.sys.simulate(np.array([s.q0]), np.array([s.v0]), run.u[None], 60, task.dt)
+    np.testing.assert_allclose(run.q, q[0], atol=1e-12)
+    np.testing.assert_allclose(run.v, v[0], atol=1e-12)
+    fa = tasks.get("cartpole-fa").sys
+    with pytest.raises(RuntimeError, match=r"ended at step \d+ .*range \(\|x\| <= 2.4 m\)"):
+        control.run_closed_loop(fa, lambda q, v: np.array([[10.0, 0.0]]), (1.0, 0.0),
+                                (0.0, 0.0), 400, 0.02, (0.0, 0.0))
+
+
+def test_record_writes_a_runs_control_result_in_one_call(tmp_path):
+    from symoden_bench import store
+    result = control.run_scenario("pendulum-swingup", K_d=9.0, damping_on="p")
+    summary = control.record(result, "pendulum-swingup", run_dir=tmp_path, plot=True)
+    name = "pendulum-swingup-damping-p-Kd9"                # not the scenario's own damping
+    assert summary["path"] == str(store.control_json(tmp_path, name))
+    assert json.loads(store.control_json(tmp_path, name).read_text())["success"] is True
+    assert store.control_plot(tmp_path, name).read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(ValueError, match="give run_dir"):
+        control.record(result, "pendulum-swingup", plot=True)
+    control.record_error(tmp_path, "pendulum-swingup", FloatingPointError("diverged at step 3"))
+    assert json.loads(store.control_json(tmp_path, "pendulum-swingup").read_text()) == {
+        "success": False, "error": "FloatingPointError: diverged at step 3"}

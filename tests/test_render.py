@@ -112,3 +112,13 @@ def test_cli_control_writes_plot_and_video(tmp_path, capsys):
     assert "K_d = 2 on p" in capsys.readouterr().out
     with pytest.raises(SystemExit):                     # no scenario for the underactuated task
         main(["control", "--task", "cartpole", "--plot", str(plot)])
+
+
+def test_frames_draw_the_environments_physics():
+    from symoden_bench import envs
+    q = np.array([[0.3], [2.0]])
+    by_system = render.frames(systems.load("pendulum"), q, width=160, height=120)
+    by_env = render.frames(envs.load("pendulum", "swingup"), q, width=160, height=120)
+    np.testing.assert_array_equal(by_system, by_env)
+    with pytest.raises(ValueError, match=r"q must have shape \(T, 2\)"):
+        render.frames(envs.load("cartpole", "swingup"), q)
