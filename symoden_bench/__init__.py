@@ -11,6 +11,14 @@ _gl.choose()
 
 __version__ = "0.1.0"
 
-from symoden_bench import systems  # noqa: E402  (after MUJOCO_GL on purpose)
+
+def __getattr__(name: str):
+    # ``symoden_bench.systems`` on first use, not on import: the command line's --help and the
+    # results store need neither MuJoCo nor torch
+    if name == "systems":
+        import importlib
+        return importlib.import_module("symoden_bench.systems")
+    raise AttributeError(f"module 'symoden_bench' has no attribute {name!r}")
+
 
 __all__ = ["systems", "__version__"]

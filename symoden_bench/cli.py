@@ -9,7 +9,6 @@ import sys
 import time
 
 
-
 def _data(args) -> int:
     from symoden_bench import data, tasks
 
@@ -34,23 +33,6 @@ def _data(args) -> int:
     return 0
 
 
-def _print_metrics(m: dict) -> None:
-    print(f"  {'split':<22} {'mean':>12} {'std':>12}   (per-trajectory squared error)")
-    rows = [("train", m["train"]), ("test", m["test"]), ("prediction", m["prediction"])]
-    if "prediction_unseen" in m:
-        rows.append(("prediction, unseen ICs", m["prediction_unseen"]))
-    rows += [(f"controls: {k}", v) for k, v in m.get("controls_unseen", {}).items()]
-    for name, v in rows:
-        print(f"  {name:<22} {v['mean']:>12.4g} {v['std']:>12.4g}")
-    d = m["energy_drift_unforced"]
-    print(f"  energy drift of unforced predictions: mean {d['mean']:.3g} J, max {d['max']:.3g} J "
-          f"(ground truth {d['ground_truth_max']:.1e} J)")
-    if "learned" in m:
-        L = m["learned"]
-        print(f"  learned vs true (after beta = {L['beta']:.4g}): relative error M^-1 "
-              f"{L['M_inv_rel_error']:.3g}, V {L['V_rel_error']:.3g}, g {L['g_rel_error']:.3g}")
-
-
 def _evaluate_run(path, solver) -> int:
     from symoden_bench import score
 
@@ -59,27 +41,26 @@ def _evaluate_run(path, solver) -> int:
     print(f"{r['model']} on {m['dataset']['dataset']}: {r['n_params']} parameters, {r['epochs']} "
           f"epochs = {r['updates']} updates (batch: {r['batch']}), trained in "
           f"{r['train_wall_s']:.0f} s")
-    _print_metrics(m)
+    print(score.describe(m))
     print(f"  written to {path}/metrics.json and {path}/evaluation.png")
     return 0
 
 
 def _train(args) -> int:
-    from symoden_bench.train import Diverged, TrainConfig, train
+    import dataclasses
 
-    config = TrainConfig(task=args.task, model=args.model, n_train=args.n_train, seed=args.seed,
-                         tau=args.tau, epochs=args.epochs, batch=args.batch,
-                         schedule=args.schedule, lr=args.lr,
-                         weight_decay=args.weight_decay, solver=args.solver,
-                         dtype="float64" if args.float64 else args.precision, device=args.device,
-                         compile=args.compile)
+    from symoden_bench.train import Diverged, TrainConfig, claim_run_folder, train
+
+    fields = {f.name for f in dataclasses.fields(TrainConfig)} & set(vars(args))
+    config = TrainConfig(**{k: getattr(args, k) for k in fields},
+                         dtype="float64" if args.float64 else args.precision)
     try:
         c = config.resolved()
     except KeyError as e:
         print(f"error: {e.args[0]}", file=sys.stderr)
         return 2
     out = args.out or f"runs/{c.task}-{c.model}-n{c.n_train}-s{c.seed}"
-    finished = _claim_run_folder(out, c, resume=args.resume, force=args.force)
+    finished = claim_run_folder(out, c, resume=args.resume, force=args.force)
     if finished:
         print(finished)
         return 0
@@ -94,61 +75,6 @@ def _train(args) -> int:
         return 1
     print(f"final loss {run.history['loss'][-1]:.4g} after {run.history['wall_s'][-1]:.1f} s")
     return 0 if args.no_evaluate else _evaluate_run(run.path, None)
-
-
-def _claim_run_folder(out, c, *, resume: bool, force: bool) -> str | None:
-    """Make ``out`` ready for a run of config ``c``, so that no folder ever holds files of two
-    runs: a new or empty folder is used as it is; a run of another config, or a finished run of
-    this one, is replaced only with ``force`` (its files removed first); a folder that is not a
-    run folder is refused. With ``resume``, an unfinished run of this config keeps its checkpoint;
-    a finished one is left as it is, and the line saying so is returned."""
-    import dataclasses
-    import json
-    from pathlib import Path
-
-    from symoden_bench.store import is_run_file, training_status
-    from symoden_bench.train import TrainConfig
-
-    out = Path(out)
-    if not out.exists() or not any(out.iterdir()):
-        return None
-    try:
-        meta = json.loads((out / "config.json").read_text())
-        stored = {**dataclasses.asdict(TrainConfig()), **meta["config"]}
-    except FileNotFoundError:
-        if any(not is_run_file(p.name) for p in out.iterdir()):
-            raise ValueError(f"{out} exists and is not a run folder (no config.json); choose a "
-                             f"new or empty folder") from None
-        stored = None                        # run files without a config: a torn start
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        if not force:
-            raise ValueError(f"{out}/config.json is damaged ({type(e).__name__}: {e}); pass "
-                             f"--force to replace the run in {out}") from None
-        stored = None
-    ours = dataclasses.asdict(c)
-    done = training_status(out) == "finished" and (out / "model.pt").exists()
-    if stored is not None and stored != ours:
-        if not force:
-            differ = sorted(k for k in ours if stored.get(k) != ours[k])
-            raise ValueError(f"{out} holds a run of another config (it differs in "
-                             f"{', '.join(differ)}); choose another --out, or pass --force to "
-                             f"replace it")
-    elif stored is not None and done:
-        if resume and not force:
-            return (f"{out}: this run already finished ({stored['epochs']} epochs); nothing to "
-                    f"resume (see 'symoden-bench evaluate {out}', or --force to train it again)")
-        if not force:
-            raise ValueError(f"{out} already holds a finished run of this config; pass --force "
-                             f"to train it again, or --resume to keep it")
-    keep = resume and stored == ours and not done
-    if stored == ours and not keep and (out / "checkpoint.pt").exists():
-        print(f"note: the unfinished run in {out} starts afresh (--resume continues it from its "
-              f"checkpoint)", file=sys.stderr)
-    for p in out.iterdir():
-        if p.is_file() and is_run_file(p.name) and \
-                not (keep and p.name in ("checkpoint.pt", "history.json")):
-            p.unlink()
-    return None
 
 
 def _evaluate(args) -> int:
@@ -241,16 +167,12 @@ def _run(args) -> int:
         print("error: --address is the address of a Ray cluster: give --backend ray with it",
               file=sys.stderr)
         return 2
-    overrides = list(args.set or [])
-    for key, value in (("tasks", args.tasks), ("models", args.models), ("seeds", args.seeds)):
-        if value:
-            items = [v.strip() for v in value.split(",") if v.strip()]
-            quoted = ", ".join(v if key == "seeds" else f'"{v}"' for v in items)
-            overrides.append(f"sweep.{key}=[{quoted}]")
+    values = {f"sweep.{key}": v for key, v in (("tasks", args.tasks), ("models", args.models),
+                                                ("seeds", args.seeds)) if v}
     if args.device:
-        overrides.append(f'train.device="{args.device}"')
+        values["train.device"] = args.device
     try:
-        preset = sweep.load(args.preset, overrides)
+        preset = sweep.load(args.preset, args.set or (), values)
     except sweep.PresetError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -286,39 +208,6 @@ def _report(args) -> int:
     return 0
 
 
-def _field(spec: str):
-    """The vector field named by ``--field MODULE:ATTR``: the module is imported from the current
-    folder too (a console script does not put it on sys.path); a class, or a function named
-    ``make``, is called to build it."""
-    import importlib
-    import os
-
-    mod, _, attr = spec.partition(":")
-    if not mod or not attr:
-        raise ValueError(f"--field must be MODULE:ATTRIBUTE, got {spec!r}")
-    added = os.getcwd() not in sys.path and "" not in sys.path
-    if added:
-        sys.path.insert(0, os.getcwd())
-    try:
-        module = importlib.import_module(mod)
-    except ImportError as e:
-        raise ValueError(f"--field {spec}: cannot import module {mod!r} ({e})") from None
-    finally:
-        if added:
-            sys.path.remove(os.getcwd())
-    try:
-        f = getattr(module, attr)
-    except AttributeError:
-        raise ValueError(f"--field {spec}: module {mod!r} ({module.__file__}) has no attribute "
-                         f"{attr!r}") from None
-    if isinstance(f, type) or (callable(f) and getattr(f, "__name__", "") == "make"):
-        f = f()
-    if not callable(f):
-        raise ValueError(f"--field {spec}: {attr} is a {type(f).__name__}, not a callable "
-                         f"f(x, u)")
-    return f
-
-
 def _score(args) -> int:
     import json
 
@@ -332,11 +221,11 @@ def _score(args) -> int:
         m = score.score_predictions(args.predictions, task, args.n_train, args.data_seed)
         source = str(args.predictions)
     else:
-        m = score.score_model(_field(args.field), task, args.n_train, args.data_seed)
+        m = score.score_model(score.load_field(args.field), task, args.n_train, args.data_seed)
         source = args.field
     score.check_finite(m, f"{args.name} ({source})")
     print(f"{args.name} on {m['dataset']['dataset']} ({source}):")
-    _print_metrics(m)
+    print(score.describe(m))
     if out is not None:
         d = store.add_external(out, name=args.name, task=task.name, n_train=args.n_train,
                                data_seed=args.data_seed, source=source, metrics=m)
@@ -346,101 +235,10 @@ def _score(args) -> int:
     return 0
 
 
-_BENCH_FILES = {"training": "test_bench_training.py", "convergence": "test_bench_convergence.py",
-                "models": "test_bench_models.py",
-                "simulate": "test_bench_simulate.py", "control": "test_bench_control.py"}
-
-
-def _bench_table(results: dict) -> str:
-    """A readable table of a pytest-benchmark JSON: time per call, the ratio to the fastest of
-    its group, the speed-up over the group's reference method where it has one, GFLOP/s where
-    the benchmark counted its FLOPs, and peak memory."""
-    by_group = {}
-    for b in results["benchmarks"]:
-        by_group.setdefault(b["group"] or "", []).append(b)
-    matmul = {b["name"].split("[")[1].split("-")[0]: b["extra_info"]["flops"] / b["stats"]["mean"]
-              for b in results["benchmarks"]
-              if b["name"].startswith("test_matmul") and "float32" in b["name"]}
-    matmul32 = max(matmul.values(), default=None)
-
-    def cost(b):          # time-to-target runs: the training seconds, evaluation left out
-        return b.get("extra_info", {}).get("train_s") or b["stats"]["mean"]
-
-    lines = []
-    for group, bs in by_group.items():
-        lines.append(f"\n{group}")
-        best = min(b["stats"]["mean"] for b in bs)
-        reference = next((b for b in bs if b["name"].endswith(("-reference]", "[reference]"))),
-                         None)
-        for b in sorted(bs, key=lambda b: b["stats"]["mean"]):
-            mean, info = b["stats"]["mean"], b.get("extra_info", {})
-            extra = []
-            if reference is not None and b is not reference:
-                extra.append(f"{cost(reference) / cost(b):5.2f}x faster than the reference")
-            if "flops" in info:
-                gf = info["flops"] / mean / 1e9
-                extra.append(f"{gf:7.1f} GFLOP/s")
-                ref = matmul.get(info.get("matmul"))
-                if ref and not b["name"].startswith("test_matmul"):
-                    extra.append(f"{100 * gf * 1e9 / ref:4.0f}% of float32 matmul at "
-                                 f"{info['matmul']}")
-            if "window_steps" in info:
-                extra.append(f"{info['window_steps'] / mean:9.0f} window-steps/s")
-            if "epochs" in info and "reached" in info:
-                extra.append(f"{'reached' if info['reached'] else 'not reached'} at epoch "
-                             f"{info['epochs']} (test error {info['test_error']:.3g}), "
-                             f"{info['train_s']:.1f} s of training")
-            if "peak_rss_MiB" in info:
-                extra.append(f"peak {info['peak_rss_MiB']:.0f} MiB")
-            name = b["name"].replace("test_", "", 1)
-            lines.append(f"  {name:<58} {mean * 1e3:10.2f} ms  x{mean / best:5.2f}  "
-                         + "  ".join(extra))
-    if matmul32:
-        lines.append(f"\nbest float32 matmul here: {matmul32 / 1e9:.0f} GFLOP/s")
-    return "\n".join(lines)
-
-
 def _bench(args) -> int:
-    import json
-    import subprocess
-    import tempfile
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parent.parent
-    bench_dir = root / "tests" / "benchmarks"
-    if not bench_dir.is_dir():
-        print("error: 'bench' needs the source checkout: the benchmark files live in "
-              "tests/benchmarks/ of the repository (pip install -e .)", file=sys.stderr)
-        return 2
-    chosen = args.only or [k for k in _BENCH_FILES if k != "convergence"]
-    files = [str(bench_dir / _BENCH_FILES[k]) for k in chosen]
-    storage = Path(args.storage or root / "docs" / "benchmarks").resolve()
-    with tempfile.TemporaryDirectory() as tmp:
-        out_json = Path(tmp) / "bench.json"
-        cmd = [sys.executable, "-m", "pytest", *files, "-q", "-p", "no:cacheprovider",
-               "--benchmark-enable", "--benchmark-only", f"--benchmark-json={out_json}",
-               f"--benchmark-storage=file://{storage}", "--benchmark-columns=mean,stddev,rounds"]
-        if args.save:
-            cmd.append(f"--benchmark-save={args.save}")
-        if args.compare is not None:
-            cmd.append("--benchmark-compare" + (f"={args.compare}" if args.compare else ""))
-            if args.fail_on:
-                cmd.append(f"--benchmark-compare-fail={args.fail_on}")
-        if args.k:
-            cmd += ["-k", args.k]
-        cmd += ["-m", "slow or not slow"]            # the slow-marked ones too (compiled)
-        try:
-            import pygal  # noqa: F401
-            cmd.append(f"--benchmark-histogram={storage / 'histogram'}")
-        except ImportError:
-            pass
-        rc = subprocess.run(cmd, cwd=root).returncode
-        if out_json.exists():
-            print(_bench_table(json.loads(out_json.read_text())))
-    if args.save:
-        print(f"\nsaved under {storage}; compare a later run with "
-              f"'symoden-bench bench --compare --fail-on mean:10%'")
-    return rc
+    from symoden_bench import bench
+    return bench.run(args.only or bench.DEFAULT, k=args.k, save=args.save, compare=args.compare,
+                     fail_on=args.fail_on, storage=args.storage)
 
 
 def _profile(args) -> int:
@@ -481,30 +279,31 @@ def _count(least: int):
     return parse
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="symoden-bench",
-        description="Benchmark for learning controlled Hamiltonian dynamics (SymODEN, ICLR 2020) "
-                    "on exact MuJoCo ground truth.")
-    from symoden_bench import __version__
-    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+def _names(text: str) -> list[str]:
+    """A comma-separated list: ``a,b`` -> ["a", "b"]."""
+    return [v.strip() for v in text.split(",") if v.strip()]
 
-    from symoden_bench import tasks
+
+def _seeds(text: str) -> list[int]:
+    try:
+        return [int(v) for v in _names(text)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers such as 0,1,2, got {text!r}") from None
+
+
+def _run_args(rn) -> None:
     from symoden_bench import sweep
-    rn = sub.add_parser(
-        "run", help="run a benchmark preset (sweep of trainings), then write its report",
-        description="Expand a preset into runs (task x family x size x horizon x seed), train and "
-                    "score each into its own folder of the results store, resume where an earlier "
-                    "call stopped (finished runs are skipped), and write the report. Presets: "
-                    + ", ".join(sweep.names()) + " (or a path to a .toml file).")
+    rn.description = ("Expand a preset into runs (task x family x size x horizon x seed), train "
+                      "and score each into its own folder of the results store, resume where an "
+                      "earlier call stopped (finished runs are skipped), and write the report. "
+                      "Presets: " + ", ".join(sweep.names()) + " (or a path to a .toml file).")
     rn.add_argument("preset", metavar="PRESET", help=f"one of {', '.join(sweep.names())}, or FILE.toml")
     rn.add_argument("--out", metavar="DIR", help="results store (default: results/PRESET)")
     rn.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="override a preset value, e.g. train.epochs=200 (repeatable)")
-    rn.add_argument("--tasks", metavar="A,B", help="only these tasks")
-    rn.add_argument("--models", metavar="A,B", help="only these families")
-    rn.add_argument("--seeds", metavar="0,1", help="these seeds")
+    rn.add_argument("--tasks", type=_names, metavar="A,B", help="only these tasks")
+    rn.add_argument("--models", type=_names, metavar="A,B", help="only these families")
+    rn.add_argument("--seeds", type=_seeds, metavar="0,1", help="these seeds")
     rn.add_argument("--device", help="cpu or cuda (one run per GPU)")
     rn.add_argument("--backend", choices=("local", "ray"), default="local",
                     help="local process pool (default) or Ray (pip install 'symoden-bench[ray]')")
@@ -516,21 +315,23 @@ def _parser() -> argparse.ArgumentParser:
     rn.add_argument("--quiet", action="store_true", help="no progress bars")
     rn.set_defaults(func=_run)
 
-    rp = sub.add_parser("report", help="write the report of a results store",
-                        description="Tables beside the paper's numbers, figures, runs, "
-                                    "provenance: report.md, report.html (self-contained), "
-                                    "results.csv, results.json.")
+
+def _report_args(rp) -> None:
+    rp.description = ("Tables beside the paper's numbers, figures, runs, provenance: report.md, "
+                      "report.html (self-contained), results.csv, results.json.")
     rp.add_argument("results", metavar="RESULTS_DIR", help="a results store ('run' writes one)")
     rp.add_argument("--out", metavar="DIR", help="report folder (default: RESULTS_DIR/report)")
     rp.set_defaults(func=_report)
 
-    sc = sub.add_parser(
-        "score", help="score your own model or predictions on a task's frozen dataset",
-        description="Score a model that is not ours with the benchmark's metrics: a torch vector "
-                    "field f(x, u) -> dx/dt (--field MODULE:ATTR, a module instance, a class or a "
-                    "function named make that builds one), or a .npz of predicted trajectories "
-                    "(--predictions; format in symoden_bench.score). With --results the scores "
-                    "join a results store, beside our families in its report.")
+
+def _score_args(sc) -> None:
+    from symoden_bench import tasks
+    sc.description = ("Score a model that is not ours with the benchmark's metrics: a torch "
+                      "vector field f(x, u) -> dx/dt (--field MODULE:ATTR, a module instance, a "
+                      "class or a function named make that builds one), or a .npz of predicted "
+                      "trajectories (--predictions; format in symoden_bench.score). With "
+                      "--results the scores join a results store, beside our families in its "
+                      "report.")
     sc.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK")
     how = sc.add_mutually_exclusive_group(required=True)
     how.add_argument("--predictions", metavar="FILE.npz", help="predicted trajectories")
@@ -542,14 +343,14 @@ def _parser() -> argparse.ArgumentParser:
     sc.set_defaults(func=_score)
 
 
-    d = sub.add_parser(
-        "data", help="generate (or read from the cache) the datasets of the paper's tasks",
-        description="Generate the train / test / prediction sets of each task with MuJoCo's RK4, "
-                    "cache them on disk, and print their shapes and where they are cached. "
-                    "A second call reads the cache.")
+def _data_args(d) -> None:
+    from symoden_bench import tasks
+    d.description = ("Generate the train / test / prediction sets of each task with MuJoCo's "
+                     "RK4, cache them on disk, and print their shapes and where they are cached. "
+                     "A second call reads the cache.")
     d.add_argument("--task", action="append", metavar="NAME",
                    help="task name or versioned id (repeatable; default: every task): "
-                        "pendulum-qp, pendulum-embed, cartpole, acrobot, cartpole-fa, acrobot-fa")
+                        + ", ".join(tasks.names()))
     d.add_argument("--n-train", type=_count(1), default=64, metavar="N",
                    help="number of training initial conditions (default: 64, the paper's)")
     d.add_argument("--seed", type=_count(0), default=0, help="random seed (default: 0)")
@@ -559,39 +360,44 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_data)
 
+
+def _train_args(t) -> None:
     from symoden_bench import models, tasks
-    t = sub.add_parser(
-        "train", help="train one model family on one task, then evaluate it",
-        description="Train a model family on a task's training windows (the paper's settings by "
-                    "default: 64 initial conditions, tau = 3, 1000 epochs of one Adam update per "
-                    "control group), store the run (config, history, checkpoint) and evaluate it.")
+    from symoden_bench.train import SCHEDULES, TrainConfig
+
+    c = TrainConfig()
+    t.description = (f"Train a model family on a task's training windows (the paper's settings "
+                     f"by default: {c.n_train} initial conditions, tau = {c.tau}, {c.epochs} "
+                     f"epochs of one Adam update per control group), store the run (config, "
+                     f"history, checkpoint) and evaluate it.")
     t.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK",
                    help=f"one of: {', '.join(tasks.names(True))}")
     t.add_argument("--model", required=True, choices=models.names(), metavar="FAMILY",
                    help=f"one of: {', '.join(models.names())}")
-    t.add_argument("--epochs", type=_count(1), default=1000, help="epochs (default: 1000)")
-    t.add_argument("--n-train", type=_count(1), default=64, metavar="N",
-                   help="training initial conditions (default: 64)")
-    t.add_argument("--tau", type=_count(1), default=3, help="time horizon (default: 3)")
-    t.add_argument("--seed", type=_count(0), default=0, help="training seed (default: 0)")
-    t.add_argument("--batch", default="group", type=_batch,
-                   help="'group' (one update per control group, the paper's; default), 'full', "
-                        "or a minibatch size")
-    t.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
-                   help="learning-rate schedule: constant (the paper's; default) or cosine "
-                        "(decay to lr/100 over the run)")
-    t.add_argument("--lr", type=float, help="Adam learning rate (default: the paper's per task)")
-    t.add_argument("--weight-decay", type=float, help="weight decay (default: the paper's)")
-    t.add_argument("--solver", default="rk4", help="ODE method: rk4 (classic, default), dopri5, ...")
+    for flag, kind, what in (  # TrainConfig's fields, with its defaults
+            ("epochs", _count(1), "epochs"), ("n-train", _count(1), "training initial conditions"),
+            ("tau", _count(1), "time horizon"), ("seed", _count(0), "training seed"),
+            ("batch", _batch, "'group' (one update per control group, the paper's), 'full', or "
+                              "a minibatch size"),
+            ("schedule", str, "learning-rate schedule: constant (the paper's) or cosine (decay "
+                              "to lr/100 over the run)"),
+            ("lr", float, "Adam learning rate"), ("weight-decay", float, "weight decay"),
+            ("solver", str, "ODE method: rk4 (classic), dopri5, ..."),
+            ("device", str, "cpu or cuda")):
+        default = getattr(c, flag.replace("-", "_"))
+        shown = "the paper's, per task" if default is None else default
+        t.add_argument(f"--{flag}", type=kind, default=default,
+                       choices=SCHEDULES if flag == "schedule" else None,
+                       metavar="N" if flag == "n-train" else None,
+                       help=f"{what} (default: {shown})")
     t.add_argument("--float64", action="store_true", help="train in float64 (default: float32)")
-    t.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
-                   help="float32 (default) or bfloat16: mixed precision, the hidden layers' "
-                        "matrix products in bfloat16, all else float32 (faster on CPUs with "
-                        "AMX and on GPUs)")
-    t.add_argument("--compile", action="store_true",
+    t.add_argument("--precision", choices=("float32", "bfloat16"), default=c.dtype,
+                   help="float32 or bfloat16: mixed precision, the hidden layers' matrix products "
+                        "in bfloat16, all else float32 (faster on CPUs with AMX and on GPUs); "
+                        f"default: {c.dtype}")
+    t.add_argument("--compile", action="store_true", default=c.compile,
                    help="train through torch.compile of the vector field (faster per update "
                         "after a one-off compilation of ~15-30 s; needs a C++ compiler on CPU)")
-    t.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     t.add_argument("--out", metavar="DIR", help="run folder (default: runs/TASK-MODEL-nN-sSEED)")
     t.add_argument("--resume", action="store_true",
                    help="continue from the run folder's last checkpoint (every 10 epochs) when "
@@ -602,20 +408,21 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_train)
 
-    e = sub.add_parser("evaluate", help="score a trained run; writes RUN_DIR/metrics.json",
-                       description="Train / test / prediction errors per trajectory (mean, std), "
-                                   "energy along predictions, unseen initial conditions and "
-                                   "controls, learned M^-1, V, g against the truth.")
+
+def _evaluate_args(e) -> None:
+    e.description = ("Train / test / prediction errors per trajectory (mean, std), energy along "
+                     "predictions, unseen initial conditions and controls, learned M^-1, V, g "
+                     "against the truth.")
     e.add_argument("run", metavar="RUN_DIR", help="a folder written by 'symoden-bench train'")
     e.add_argument("--solver", help="ODE method for the rollouts (default: the run's)")
     e.set_defaults(func=_evaluate)
 
+
+def _control_args(c) -> None:
     from symoden_bench import control
-    c = sub.add_parser(
-        "control", help="energy-shaping control of a paper scenario in MuJoCo (+ plot, video)",
-        description="Synthesise the energy-shaping controller of a scenario from the analytic "
-                    "model, or from a trained SymODEN (--run), and run it in closed loop on the "
-                    "MJCF system. Exit status 0 when the target is reached and held.")
+    c.description = ("Synthesise the energy-shaping controller of a scenario from the analytic "
+                     "model, or from a trained SymODEN (--run), and run it in closed loop on the "
+                     "MJCF system. Exit status 0 when the target is reached and held.")
     which = c.add_mutually_exclusive_group(required=True)
     which.add_argument("--scenario", choices=list(control.SCENARIOS), metavar="NAME",
                        help=f"one of: {', '.join(control.SCENARIOS)}")
@@ -636,15 +443,40 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--plot", metavar="FILE", help="write the states and controls (.png)")
     c.set_defaults(func=_control)
 
-    b = sub.add_parser(
-        "bench", help="speed benchmarks (pytest-benchmark), printed as a readable table",
-        description="Run the pytest-benchmark files of tests/benchmarks/: training updates of "
-                    "the fast path against the reference method (the paper's public code's way), "
-                    "matrix-multiply FLOP/s of this machine, model evaluations, ground-truth "
-                    "generation, rendering and control. Results are saved the pytest-benchmark "
-                    "way (--save), and a later run can be compared with a saved one (--compare), "
-                    "failing on a regression threshold (--fail-on).")
-    b.add_argument("--only", action="append", choices=list(_BENCH_FILES),
+
+def _control_bench_args(c) -> None:
+    from symoden_bench.controllers import bench
+    c.description = ("Every family's learned model drives the true MuJoCo system through each "
+                     "controller that can use it (energy swing-up + LQR catch, MPPI, energy "
+                     "shaping), N seeded initial states per cell, the true model as the ceiling. "
+                     "Writes DIR/results.json, DIR/cells.json and the report DIR/report.md.")
+    c.add_argument("--scenarios", nargs="+", metavar="NAME",
+                   help=f"default: all of {', '.join(bench.SCENARIOS)}")
+    c.add_argument("--families", nargs="+", metavar="FAMILY",
+                   help=f"default: each scenario's ({', '.join(bench.FAMILIES)})")
+    c.add_argument("--controllers", nargs="+", metavar="NAME",
+                   help=f"default: each scenario's ({', '.join(bench.CONTROLLERS)})")
+    c.add_argument("--n", type=_count(1), default=bench.N_DEFAULT,
+                   help=f"initial states per cell (default: {bench.N_DEFAULT})")
+    c.add_argument("--store", default=bench.REFERENCE_STORE, metavar="DIR",
+                   help=f"results store of the models, its seed-0 runs (default: "
+                        f"{bench.REFERENCE_STORE})")
+    c.add_argument("--runs", nargs="+", metavar="RUN_DIR",
+                   help="run folders whose models replace the store's of their (task, family)")
+    c.add_argument("--no-video", action="store_true", help="no video grid")
+    c.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    c.set_defaults(func=_control_bench)
+
+
+def _bench_args(b) -> None:
+    from symoden_bench import bench
+    b.description = ("Run the pytest-benchmark files of tests/benchmarks/: training updates of "
+                     "the fast path against the reference method (the paper's public code's "
+                     "way), matrix-multiply FLOP/s of this machine, model evaluations, "
+                     "ground-truth generation, rendering and control. Results are saved the "
+                     "pytest-benchmark way (--save), and a later run can be compared with a "
+                     "saved one (--compare), failing on a regression threshold (--fail-on).")
+    b.add_argument("--only", action="append", choices=list(bench.FILES),
                    help="one group of benchmarks (repeatable; default: all but convergence, "
                         "the time to the paper's error, which takes an hour or more on a CPU)")
     b.add_argument("-k", metavar="EXPR", help="pytest -k expression to select benchmarks")
@@ -657,12 +489,13 @@ def _parser() -> argparse.ArgumentParser:
                                                     "docs/benchmarks of the checkout)")
     b.set_defaults(func=_bench)
 
-    pr = sub.add_parser(
-        "profile", help="where one training update's time goes, by kind of operation",
-        description="Time every operation of one training update at the paper's settings (one "
-                    "control group's windows, a fresh model), grouped by kind: wide and thin "
-                    "matrix products (with their achieved GFLOP/s), large and small other "
-                    "operations, and the time outside operations (Python, autograd). CPU.")
+
+def _profile_args(pr) -> None:
+    from symoden_bench import models, tasks
+    pr.description = ("Time every operation of one training update at the paper's settings (one "
+                      "control group's windows, a fresh model), grouped by kind: wide and thin "
+                      "matrix products (with their achieved GFLOP/s), large and small other "
+                      "operations, and the time outside operations (Python, autograd). CPU.")
     pr.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK",
                     help=f"one of: {', '.join(tasks.names(True))}")
     pr.add_argument("--model", default="symoden", choices=models.names(), metavar="FAMILY",
@@ -676,45 +509,58 @@ def _parser() -> argparse.ArgumentParser:
                     help="operations listed by time (default: 12)")
     pr.set_defaults(func=_profile)
 
-    from symoden_bench.controllers import bench as control_bench
-    c = sub.add_parser("control-bench", help="closed-loop control benchmark of every family's "
-                       "model (results.json, report)")
-    c.description = ("Every family's learned model drives the true MuJoCo system through each "
-                     "controller that can use it (energy swing-up + LQR catch, MPPI, energy "
-                     "shaping), N seeded initial states per cell, the true model as the ceiling. "
-                     "Writes DIR/results.json, DIR/cells.json and the report DIR/report.md.")
-    c.add_argument("--scenarios", nargs="+", metavar="NAME",
-                   help=f"default: all of {', '.join(control_bench.SCENARIOS)}")
-    c.add_argument("--families", nargs="+", metavar="FAMILY",
-                   help=f"default: each scenario's ({', '.join(control_bench.FAMILIES)})")
-    c.add_argument("--controllers", nargs="+", metavar="NAME",
-                   help=f"default: each scenario's ({', '.join(control_bench.CONTROLLERS)})")
-    c.add_argument("--n", type=_count(1), default=control_bench.N_DEFAULT,
-                   help=f"initial states per cell (default: {control_bench.N_DEFAULT})")
-    c.add_argument("--store", default=control_bench.REFERENCE_STORE, metavar="DIR",
-                   help=f"results store of the models, its seed-0 runs (default: "
-                        f"{control_bench.REFERENCE_STORE})")
-    c.add_argument("--runs", nargs="+", metavar="RUN_DIR",
-                   help="run folders whose models replace the store's of their (task, family)")
-    c.add_argument("--no-video", action="store_true", help="no video grid")
-    c.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    c.set_defaults(func=_control_bench)
 
-    r = sub.add_parser("render", help="video of a ground-truth test trajectory (+ a model's ghost)",
-                       description="Render a test trajectory of a task from MuJoCo off-screen, "
-                                   "optionally with a trained model's open-loop prediction as a "
-                                   "translucent ghost.")
+def _render_args(r) -> None:
+    from symoden_bench import tasks
+    r.description = ("Render a test trajectory of a task from MuJoCo off-screen, optionally with "
+                     "a trained model's open-loop prediction as a translucent ghost.")
     r.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK")
     r.add_argument("--run", metavar="RUN_DIR", help="draw this run's prediction as a ghost")
     r.add_argument("--index", type=int, default=0, help="test trajectory (default: 0)")
     r.add_argument("--steps", type=_count(1), help="steps of dt (default: the prediction length)")
     r.add_argument("--out", required=True, metavar="FILE", help="video file (.mp4 or .gif)")
     r.set_defaults(func=_render)
+
+
+# command -> (its line in --help, what adds its arguments): a command's arguments, and what
+# they import (torch, MuJoCo), are built only when that command runs
+_COMMANDS = {
+    "run": ("run a benchmark preset (sweep of trainings), then write its report", _run_args),
+    "report": ("write the report of a results store", _report_args),
+    "score": ("score your own model or predictions on a task's frozen dataset", _score_args),
+    "data": ("generate (or read from the cache) the datasets of the paper's tasks", _data_args),
+    "train": ("train one model family on one task, then evaluate it", _train_args),
+    "evaluate": ("score a trained run; writes RUN_DIR/metrics.json", _evaluate_args),
+    "control": ("energy-shaping control of a paper scenario in MuJoCo (+ plot, video)",
+                _control_args),
+    "control-bench": ("closed-loop control benchmark of every family's model (results.json, "
+                      "report)", _control_bench_args),
+    "bench": ("speed benchmarks (pytest-benchmark), printed as a readable table", _bench_args),
+    "profile": ("where one training update's time goes, by kind of operation", _profile_args),
+    "render": ("video of a ground-truth test trajectory (+ a model's ghost)", _render_args),
+}
+
+
+def _parser(command: str | None = "*") -> argparse.ArgumentParser:
+    """The command line, with the arguments of ``command`` (``"*"``: of every command; None:
+    of none, for ``--help``)."""
+    from symoden_bench import __version__
+    p = argparse.ArgumentParser(
+        prog="symoden-bench",
+        description="Benchmark for learning controlled Hamiltonian dynamics (SymODEN, ICLR 2020) "
+                    "on exact MuJoCo ground truth.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (line, add_arguments) in _COMMANDS.items():
+        sp = sub.add_parser(name, help=line)
+        if command in ("*", name):
+            add_arguments(sp)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = _parser(next((a for a in argv if not a.startswith("-")), None))
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()

@@ -123,6 +123,60 @@ def score_predictions(preds, task, n_train: int = 64, data_seed: int = 0) -> dic
     return {"dataset": ds.provenance(), **metrics.prediction_scores(ds, preds)}
 
 
+def describe(m: dict) -> str:
+    """The scores ``m`` as indented lines of text: each split's mean and std, the energy drift
+    and, where the model has them, the learned M^-1, V, g against the truth."""
+    lines = [f"  {'split':<22} {'mean':>12} {'std':>12}   (per-trajectory squared error)"]
+    rows = [(s, m[s]) for s in data.SPLITS]
+    if "prediction_unseen" in m:
+        rows.append(("prediction, unseen ICs", m["prediction_unseen"]))
+    rows += [(f"controls: {k}", v) for k, v in m.get("controls_unseen", {}).items()]
+    lines += [f"  {name:<22} {v['mean']:>12.4g} {v['std']:>12.4g}" for name, v in rows]
+    d = m["energy_drift_unforced"]
+    lines.append(f"  energy drift of unforced predictions: mean {d['mean']:.3g} J, max "
+                 f"{d['max']:.3g} J (ground truth {d['ground_truth_max']:.1e} J)")
+    if "learned" in m:
+        L = m["learned"]
+        lines.append(f"  learned vs true (after beta = {L['beta']:.4g}): relative error M^-1 "
+                     f"{L['M_inv_rel_error']:.3g}, V {L['V_rel_error']:.3g}, g "
+                     f"{L['g_rel_error']:.3g}")
+    return "\n".join(lines)
+
+
+def load_field(spec: str):
+    """The vector field named by ``--field MODULE:ATTR``: the module is imported from the current
+    folder too (a console script does not put it on sys.path); a class, or a function named
+    ``make``, is called to build it."""
+    import importlib
+    import os
+    import sys
+
+    mod, _, attr = spec.partition(":")
+    if not mod or not attr:
+        raise ValueError(f"--field must be MODULE:ATTRIBUTE, got {spec!r}")
+    added = os.getcwd() not in sys.path and "" not in sys.path
+    if added:
+        sys.path.insert(0, os.getcwd())
+    try:
+        module = importlib.import_module(mod)
+    except ImportError as e:
+        raise ValueError(f"--field {spec}: cannot import module {mod!r} ({e})") from None
+    finally:
+        if added:
+            sys.path.remove(os.getcwd())
+    try:
+        f = getattr(module, attr)
+    except AttributeError:
+        raise ValueError(f"--field {spec}: module {mod!r} ({module.__file__}) has no attribute "
+                         f"{attr!r}") from None
+    if isinstance(f, type) or (callable(f) and getattr(f, "__name__", "") == "make"):
+        f = f()
+    if not callable(f):
+        raise ValueError(f"--field {spec}: {attr} is a {type(f).__name__}, not a callable "
+                         f"f(x, u)")
+    return f
+
+
 def score_run(path, solver: str | None = None, figure: bool = True) -> dict:
     """Evaluate a run folder of ours (written by `symoden_bench.train.train`): metrics.json, and
     evaluation.png beside it."""

@@ -224,9 +224,11 @@ def from_dict(raw: dict, name: str, source: str) -> Preset:
     return preset
 
 
-def load(name_or_path: str, overrides: list[str] | tuple = ()) -> Preset:
+def load(name_or_path: str, overrides: list[str] | tuple = (), values: dict | None = None
+         ) -> Preset:
     """A preset by name (``quick``) or path (``my.toml``), with ``overrides`` ("train.epochs=200",
-    "sweep.seeds=[0, 1]"; values in TOML syntax, bare words as strings) applied before checking."""
+    "sweep.seeds=[0, 1]"; values in TOML syntax, bare words as strings), then ``values``
+    (``{"sweep.seeds": [0, 1]}``: the same keys, values as data) applied before checking."""
     path = Path(name_or_path)
     if path.suffix != ".toml":
         path = PRESET_DIR / f"{name_or_path}.toml"
@@ -243,24 +245,33 @@ def load(name_or_path: str, overrides: list[str] | tuple = ()) -> Preset:
     except tomllib.TOMLDecodeError as e:
         raise PresetError(f"{path}: not valid TOML: {e}") from None
     for item in overrides:
-        _apply(raw, item, str(path))
+        _set(raw, *_parse(item), str(path))
+    for key, value in (values or {}).items():
+        _set(raw, key, value, str(path))
     return from_dict(raw, path.stem, str(path))
 
 
-def _apply(raw: dict, item: str, source: str) -> None:
+def _parse(item: str) -> tuple[str, object]:
+    """The key and value of an override ``SECTION.KEY=VALUE`` (TOML syntax, a bare word as a
+    string)."""
     if "=" not in item:
         raise PresetError(f"override {item!r}: expected SECTION.KEY=VALUE, e.g. train.epochs=200")
     key, text = (s.strip() for s in item.split("=", 1))
-    parts = key.split(".")
-    if len(parts) < 2 or not all(parts):
-        raise PresetError(f"override {item!r}: the key must be SECTION.KEY (e.g. train.epochs)")
     try:
         value = tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         value = text                         # a bare word: a string (batch=full, device=cuda)
+    return key, value
+
+
+def _set(raw: dict, key: str, value, source: str) -> None:
+    """Set ``SECTION.KEY`` of the raw preset ``raw`` (from ``source``) to ``value``."""
+    parts = key.split(".")
+    if len(parts) < 2 or not all(parts):
+        raise PresetError(f"override {key!r}: the key must be SECTION.KEY (e.g. train.epochs)")
     node = raw
     for p in parts[:-1]:
         node = node.setdefault(p, {})
         if not isinstance(node, dict):
-            raise PresetError(f"override {item!r}: {p} is not a section of {source}")
+            raise PresetError(f"override {key!r}: {p} is not a section of {source}")
     node[parts[-1]] = value

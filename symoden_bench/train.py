@@ -19,6 +19,7 @@ import json
 import math
 import os
 import platform
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -31,7 +32,7 @@ from symoden_bench import data, models, tasks
 from symoden_bench.nn import set_compute_dtype
 from symoden_bench.solvers import FIXED_STEP, odeint
 from symoden_bench._io import atomic_path, write_json  # noqa: F401  (callers import it here)
-from symoden_bench.store import write_status
+from symoden_bench.store import is_run_file, training_status, write_status
 
 # the weights' dtype; "bfloat16" is mixed precision: float32 weights, activations, optimizer and
 # loss, the hidden layers' matrix products in bfloat16 (`symoden_bench.nn.MLP.compute_dtype`;
@@ -175,6 +176,54 @@ def _cpp_compiler() -> str | None:
     import shutil
     names = [os.environ["CXX"]] if os.environ.get("CXX") else ["g++", "clang++", "c++"]
     return next(filter(None, map(shutil.which, names)), None)
+
+
+def claim_run_folder(out, c, *, resume: bool, force: bool) -> str | None:
+    """Make ``out`` ready for a run of config ``c``, so that no folder ever holds files of two
+    runs: a new or empty folder is used as it is; a run of another config, or a finished run of
+    this one, is replaced only with ``force`` (its files removed first); a folder that is not a
+    run folder is refused. With ``resume``, an unfinished run of this config keeps its checkpoint;
+    a finished one is left as it is, and the line saying so is returned."""
+    out = Path(out)
+    if not out.exists() or not any(out.iterdir()):
+        return None
+    try:
+        meta = json.loads((out / "config.json").read_text())
+        stored = {**dataclasses.asdict(TrainConfig()), **meta["config"]}
+    except FileNotFoundError:
+        if any(not is_run_file(p.name) for p in out.iterdir()):
+            raise ValueError(f"{out} exists and is not a run folder (no config.json); choose a "
+                             f"new or empty folder") from None
+        stored = None                        # run files without a config: a torn start
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        if not force:
+            raise ValueError(f"{out}/config.json is damaged ({type(e).__name__}: {e}); pass "
+                             f"--force to replace the run in {out}") from None
+        stored = None
+    ours = dataclasses.asdict(c)
+    done = training_status(out) == "finished" and (out / "model.pt").exists()
+    if stored is not None and stored != ours:
+        if not force:
+            differ = sorted(k for k in ours if stored.get(k) != ours[k])
+            raise ValueError(f"{out} holds a run of another config (it differs in "
+                             f"{', '.join(differ)}); choose another --out, or pass --force to "
+                             f"replace it")
+    elif stored is not None and done:
+        if resume and not force:
+            return (f"{out}: this run already finished ({stored['epochs']} epochs); nothing to "
+                    f"resume (see 'symoden-bench evaluate {out}', or --force to train it again)")
+        if not force:
+            raise ValueError(f"{out} already holds a finished run of this config; pass --force "
+                             f"to train it again, or --resume to keep it")
+    keep = resume and stored == ours and not done
+    if stored == ours and not keep and (out / "checkpoint.pt").exists():
+        print(f"note: the unfinished run in {out} starts afresh (--resume continues it from its "
+              f"checkpoint)", file=sys.stderr)
+    for p in out.iterdir():
+        if p.is_file() and is_run_file(p.name) and \
+                not (keep and p.name in ("checkpoint.pt", "history.json")):
+            p.unlink()
+    return None
 
 
 class Diverged(RuntimeError):

@@ -41,3 +41,18 @@ def test_installed_wheel_loads_every_model_from_inside_the_package(wheel, tmp_pa
                          text=True, env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"},
                          check=True).stdout.strip()
     assert Path(out) == site / "symoden_bench" / "mjcf"
+
+
+def test_help_imports_neither_torch_nor_mujoco():
+    """``symoden-bench --help`` builds no command's arguments, so it loads neither (it took
+    ~2 s when it did); a command's own --help still lists its choices."""
+    code = ("import sys\nfrom symoden_bench.cli import main\ntry:\n    main(['--help'])\n"
+            "except SystemExit:\n    pass\nprint(sorted(m for m in ('torch', 'mujoco') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         check=True).stdout
+    assert "train one model family" in out and "speed benchmarks" in out
+    assert out.strip().splitlines()[-1] == "[]", out
+    train = subprocess.run([sys.executable, "-m", "symoden_bench", "train", "--help"], cwd=ROOT,
+                           capture_output=True, text=True, check=True).stdout
+    assert "symoden, unstructured, naive" in train and "(default: 1000)" in train

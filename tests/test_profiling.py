@@ -58,7 +58,7 @@ def test_bench_table_states_each_rows_speed_up_over_the_reference():
     """``symoden-bench bench`` prints, beside each training row, its speed-up over the
     reference method measured in the same run (and none for the reference itself); for
     time-to-target rows, over the training seconds (evaluation left out)."""
-    from symoden_bench.cli import _bench_table
+    from symoden_bench.bench import table as _bench_table
 
     def row(name, group, mean, **info):
         return {"name": name, "group": group, "stats": {"mean": mean}, "extra_info": info}

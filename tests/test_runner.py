@@ -50,6 +50,18 @@ def test_overrides_change_the_run_ids():
     assert a.config.epochs == 2 and b.config.epochs == 3 and a.id != b.id
 
 
+def test_overrides_as_data_are_the_overrides_as_text():
+    """``run --tasks/--models/--seeds/--device`` pass values, not TOML text: the same runs, and
+    a value is checked as the preset's own would be."""
+    text = sweep.load("smoke", ['sweep.tasks=["cartpole"]', "sweep.seeds=[3, 4]",
+                                'train.device="cpu"'])
+    data = sweep.load("smoke", values={"sweep.tasks": ["cartpole"], "sweep.seeds": [3, 4],
+                                       "train.device": "cpu"})
+    assert [s.id for s in data.runs()] == [s.id for s in text.runs()] and len(data.runs()) == 8
+    with pytest.raises(sweep.PresetError, match="unknown task 'cart pole'"):
+        sweep.load("smoke", values={"sweep.tasks": ["cart pole"]})
+
+
 @pytest.mark.parametrize("body, needle", [
     ("[sweep]\ntasks='all'\nmodels='all'\nseeds=[0]\nn_train=[4]\ntau=[3]\n[train]\nepoch=3\n",
      "unknown key train.epoch"),
