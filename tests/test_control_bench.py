@@ -13,7 +13,6 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 import pytest
-import torch
 
 from symoden_bench import models, tasks
 from symoden_bench.cli import main
@@ -24,14 +23,6 @@ CHECKPOINT = Path(__file__).parent / "data" / "symoden-pendulum-embed.pt"
 SHORT = dataclasses.replace(bench.SCENARIOS["pendulum-swingup-u2"], name="short",
                             options={"u_max": 2.0, "time_limit": 1.0})
 """The pendulum scenario cut to 1 s (20 steps): enough for the machinery, not a swing-up."""
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def _fake_run(root: Path, family: str, model, seed: int = 0) -> Path:
@@ -128,3 +119,16 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
     assert "| pendulum-swingup-u2 | symoden | swingup-lqr | 2/2 |" in report
     assert (out / "success.png").stat().st_size > 0
     assert main(["control-bench", "--scenarios", "nope", "--out", str(out)]) == 1
+    # a second run apart, merged into one folder: rows together, one report
+    other = tmp_path / "other"
+    assert main(["control-bench", "--scenarios", "pendulum-swingup-u2", "--families", "naive",
+                 "--controllers", "mppi", "--n", "2", "--store", str(store), "--no-video",
+                 "--out", str(other)]) == 0
+    merged = bench.merge([out, other], tmp_path / "merged")
+    assert [(r["family"], r["controller"]) for r in merged] == [
+        ("truth", "swingup-lqr"), ("symoden", "swingup-lqr"), ("naive", "mppi")]
+    cells = json.loads((tmp_path / "merged" / "cells.json").read_text())
+    assert len(cells["cells"]) == 3 and {c["family"] for c in cells["not_run"]} == {
+        "naive", "geometric"}
+    assert "| pendulum-swingup-u2 | naive | mppi | " in (
+        tmp_path / "merged" / "report.md").read_text()

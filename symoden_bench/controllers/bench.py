@@ -288,12 +288,17 @@ def run_cell(scenario: Scenario | str, family: str, controller_name: str, model=
     s = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise BenchError(f"n must be an integer >= 1, got {n!r}")
-    cm = control_model(s, family, model)
-    ctrl = controller(s, controller_name, cm)
-    t0 = time.perf_counter()
-    ep = run_episodes(ctrl, s.domain, s.env_task, seeds=range(n), **s.options)
-    wall = time.perf_counter() - t0
-    path = path_error(cm, ep, support)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)             # every cell on one thread: comparable step times
+    try:
+        cm = control_model(s, family, model)
+        ctrl = controller(s, controller_name, cm)
+        t0 = time.perf_counter()
+        ep = run_episodes(ctrl, s.domain, s.env_task, seeds=range(n), **s.options)
+        wall = time.perf_counter() - t0
+        path = path_error(cm, ep, support)
+    finally:
+        torch.set_num_threads(threads)
     ok = ep.success
     k = int(ok.sum())
     row = {"scenario": s.name, "family": family, "controller": controller_name,
@@ -388,50 +393,84 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
             f"{c['scenario']}/{c['family']}/{c['controller']}: {c['reason']}" for c in skipped)
             if skipped else "nothing to run")
     out.mkdir(parents=True, exist_ok=True)
-    torch_threads = torch.get_num_threads()
-    torch.set_num_threads(1)
     cells, supports, loaded = [], {}, {}
-    try:
-        for s, fam, c, mr in todo:
-            if s.model_task not in supports:
-                supports[s.model_task] = TrainingSupport(s.model_task)
-            model = None
-            if mr is not None:
-                if mr.path not in loaded:
-                    loaded[mr.path] = mr.load()
-                model = loaded[mr.path]
-            try:
-                cell = run_cell(s, fam, c, model, n=n,
-                                model_run=None if mr is None else _rel(mr.path),
-                                support=supports[s.model_task])
-            except (ModelLacks, TaskMismatch, BenchError) as e:
-                skipped.append({"scenario": s.name, "family": fam, "controller": c,
-                                "why": "refused", "reason": str(e)})
-                continue
-            cell.extra["reference_model"] = None if mr is None else mr.reference
-            if s.law:
-                cell.extra.update(_damping(s.law, mr))
-            cells.append(cell)
-            if progress:
-                r = cell.row
-                print(f"  {r['scenario']} / {fam} / {c}: {r['successes']}/{r['n']} "
-                      f"({cell.extra['wall_s']:.0f} s, {r['ms_per_step']:.3g} ms per step per "
-                      f"episode)", flush=True)
-    finally:
-        torch.set_num_threads(torch_threads)
+    for s, fam, c, mr in todo:
+        if s.model_task not in supports:
+            supports[s.model_task] = TrainingSupport(s.model_task)
+        model = None
+        if mr is not None:
+            if mr.path not in loaded:
+                loaded[mr.path] = mr.load()
+            model = loaded[mr.path]
+        try:
+            cell = run_cell(s, fam, c, model, n=n,
+                            model_run=None if mr is None else _rel(mr.path),
+                            support=supports[s.model_task])
+        except (ModelLacks, TaskMismatch, BenchError) as e:
+            skipped.append({"scenario": s.name, "family": fam, "controller": c,
+                            "why": "refused", "reason": str(e)})
+            continue
+        cell.extra["reference_model"] = None if mr is None else mr.reference
+        if s.law:
+            cell.extra.update(_damping(s.law, mr))
+        cells.append(cell)
+        if progress:
+            r = cell.row
+            print(f"  {r['scenario']} / {fam} / {c}: {r['successes']}/{r['n']} "
+                  f"({cell.extra['wall_s']:.0f} s, {r['ms_per_step']:.3g} ms per step per "
+                  f"episode)", flush=True)
     rows = [{k: cell.row[k] for k in ROW_KEYS} for cell in cells]
-    write_json(out / "results.json", {"rows": rows})
-    write_json(out / "cells.json", {
+    results = {"rows": rows}
+    details = {
         "success_rule": SUCCESS_RULE, "n": n, "seeds": list(range(n)),
         "scenarios": {s.name: {"domain": s.domain, "env_task": s.env_task,
                                "options": _jsonable(s.options), "law": _jsonable(s.law),
                                "about": s.about}
                       for s in {c.scenario.name: c.scenario for c in cells}.values()},
-        "mpc_sizes": _mpc_sizes(),
+        "mpc_sizes": _mpc_sizes(), "mpc_dtype": str(MPC_DTYPE).removeprefix("torch."),
         "cells": [{**{k: c.row[k] for k in ("scenario", "family", "controller")}, **c.extra}
                   for c in cells],
-        "not_run": skipped})
-    bench_report.write(out, cells, skipped, video=video)
+        "not_run": skipped,
+        "videos": bench_report.assets(out, cells, video=video)}
+    write_json(out / "results.json", results)
+    write_json(out / "cells.json", details)
+    bench_report.page(out, results, details)
+    return rows
+
+
+def merge(sources, out) -> list[dict]:
+    """One benchmark folder ``out`` from the folders ``sources`` that `run` wrote (with the same
+    n), e.g. the scenarios run apart: rows, cells and figures together, a cell run in one source
+    no longer listed as not run in another. Returns the rows."""
+    import shutil
+
+    from symoden_bench.controllers import bench_report
+    from symoden_bench.train import write_json
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows, details = [], None
+    for src in map(Path, sources):
+        r = json.loads((src / "results.json").read_text())
+        d = json.loads((src / "cells.json").read_text())
+        if details is None:
+            details = {**d, "cells": [], "not_run": [], "scenarios": {}, "videos": {}}
+        elif d["n"] != details["n"] or d["success_rule"] != details["success_rule"]:
+            raise BenchError(f"{src} was run with another n or success rule than {sources[0]}")
+        rows += r["rows"]
+        details["cells"] += d["cells"]
+        details["not_run"] += d["not_run"]
+        details["scenarios"].update(d["scenarios"])
+        details["videos"].update(d.get("videos", {}))
+        if src.resolve() != out.resolve():
+            for f in [*src.glob("path-*.png"), *src.glob("video-*.mp4")]:
+                shutil.copy2(f, out / f.name)
+    done = {(r["scenario"], r["family"], r["controller"]) for r in rows}
+    details["not_run"] = [c for c in details["not_run"]
+                          if (c["scenario"], c["family"], c["controller"]) not in done]
+    write_json(out / "results.json", {"rows": rows})
+    write_json(out / "cells.json", details)
+    bench_report.page(out, {"rows": rows}, details)
     return rows
 
 

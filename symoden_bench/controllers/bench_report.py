@@ -26,14 +26,13 @@ def _fmt(x, spec=".3g") -> str:
         format(x, spec)
 
 
-def table(cells) -> str:
-    """The markdown table of the cells."""
+def table(rows, extras) -> str:
+    """The markdown table of results.json's ``rows`` and cells.json's ``extras`` (one each)."""
     head = ("| scenario | family | controller | successes | 95% CI | time to target (s) | "
             "peak \\|u\\| | effort | ms per step | path error in / out of data | "
             "steps out of data |")
     lines = [head, "|" + "---|" * 11]
-    for c in cells:
-        r, e = c.row, c.extra
+    for r, e in zip(rows, extras):
         lines.append(
             f"| {r['scenario']} | {r['family']} | {r['controller']} | {r['successes']}/{r['n']} "
             f"| {r['success_ci'][0]:.2f}-{r['success_ci'][1]:.2f} | "
@@ -45,52 +44,64 @@ def table(cells) -> str:
     return "\n".join(lines)
 
 
-def write(out, cells, skipped, video: bool = True) -> Path:
-    """Write the report into ``out``; returns report.md's path. A video that cannot be rendered
-    (no GL) is noted in the page instead."""
+def assets(out, cells, video: bool = True) -> dict:
+    """Per scenario of ``cells``: its path figure and (with ``video``) its video grid in
+    ``out``; returns scenario -> the video's file name, or why there is none."""
     from symoden_bench._gl import RenderError
-    from symoden_bench.controllers.bench import SUCCESS_RULE
 
+    notes = {}
+    for name in dict.fromkeys(c.row["scenario"] for c in cells):
+        group = [c for c in cells if c.row["scenario"] == name]
+        path_figure(group, Path(out) / f"path-{name}.png", name)
+        notes[name] = "not rendered (--no-video)"
+        if video:
+            try:
+                notes[name] = grid_video(group, Path(out) / f"video-{name}.mp4").name
+            except RenderError as e:
+                notes[name] = f"no video: {e}"
+    return notes
+
+
+def page(out, results: dict, cells: dict) -> Path:
+    """Write ``out``/report.md and success.png from results.json's and cells.json's contents
+    (the figures and videos already in ``out``); returns report.md's path."""
+    rows, extras = results["rows"], cells["cells"]
     out = Path(out)
-    scen = list(dict.fromkeys(c.row["scenario"] for c in cells))
-    success_figure(cells, out / "success.png")
+    success_figure(rows, out / "success.png")
     parts = ["# Control benchmark", "",
-             f"Success: {SUCCESS_RULE}. Each cell: initial states from seeds "
-             f"0 ... {cells[0].row['n'] - 1}. Medians over the successful episodes. ms per step: "
+             f"Success: {cells['success_rule']}. Each cell: initial states from seeds "
+             f"0 ... {cells['n'] - 1}. Medians over the successful episodes. ms per step: "
              "the controller's wall time per control step, the batch's call shared among its "
              "episodes. Path error: the model's one-step (dt) prediction from each executed "
              "state under the applied u against the true next state (squared error summed over "
              "the observation), median over the steps inside and outside the training data "
-             "(`TrainingSupport`).", "", table(cells), "", "![success rates](success.png)", ""]
-    if skipped:
+             "(`TrainingSupport`).", "", table(rows, extras), "", "![success rates](success.png)",
+             ""]
+    if cells["not_run"]:
         parts += ["Not run:", ""] + [f"- {s['scenario']} / {s['family']} / {s['controller']}: "
-                                     f"{s['why']}: {s['reason']}" for s in skipped] + [""]
-    for name in scen:
-        group = [c for c in cells if c.row["scenario"] == name]
-        parts += [f"## {name}", "", group[0].scenario.about + ".", ""]
-        path_figure(group, out / f"path-{name}.png", name)
-        parts += [f"![prediction error along the path](path-{name}.png)", ""]
-        if video:
-            try:
-                grid_video(group, out / f"video-{name}.mp4")
-                parts += [f"[Video: initial state 0, every attempt](video-{name}.mp4)", ""]
-            except RenderError as e:
-                parts += [f"(no video: {e})", ""]
+                                     f"{s['why']}: {s['reason']}" for s in cells["not_run"]]
+        parts += [""]
+    for name, sc in cells["scenarios"].items():
+        parts += [f"## {name}", "", sc["about"] + ".", "",
+                  f"![prediction error along the path](path-{name}.png)", ""]
+        v = cells.get("videos", {}).get(name, "")
+        parts += [f"[Video: initial state 0, every attempt]({v})" if v.endswith(".mp4")
+                  else f"(video {v})", ""]
     path = out / "report.md"
     with atomic_path(path) as tmp:
         Path(tmp).write_text("\n".join(parts))
     return path
 
 
-def success_figure(cells, path) -> Path:
+def success_figure(rows, path) -> Path:
     """Success rate per cell with its 95% Wilson interval, one panel per scenario."""
     from symoden_bench.plots import _pyplot
     plt = _pyplot()
-    scen = list(dict.fromkeys(c.row["scenario"] for c in cells))
+    scen = list(dict.fromkeys(r["scenario"] for r in rows))
     fig, axes = plt.subplots(1, len(scen), figsize=(3.2 * len(scen) + 1, 3.4), squeeze=False,
                              constrained_layout=True)
     for ax, name in zip(axes[0], scen):
-        group = [c.row for c in cells if c.row["scenario"] == name]
+        group = [r for r in rows if r["scenario"] == name]
         rate = np.array([r["successes"] / r["n"] for r in group])
         lo = rate - np.array([r["success_ci"][0] for r in group])
         hi = np.array([r["success_ci"][1] for r in group]) - rate

@@ -35,3 +35,39 @@ def test_closed_loop_step(benchmark, scenario):
         return task.sys.simulate(q, v, u, 1, task.dt)
     qs, _ = benchmark.pedantic(step, rounds=50, warmup_rounds=2)
     assert np.isfinite(qs).all()
+
+
+MPC_FAMILIES = ("truth", "naive", "geometric", "unstructured", "symoden")
+
+
+@pytest.mark.parametrize("family", MPC_FAMILIES)
+@pytest.mark.parametrize("domain", ["pendulum", "cartpole", "acrobot"])
+def test_mpc_control_step(benchmark, domain, family):
+    """One MPPI replanning step (the frozen SIZES, float32 rollouts as the control benchmark
+    runs them, one torch thread) for ONE state: what a single controlled system waits for each
+    replan. Real time when the mean is below replan * dt (extra_info); the weights are fresh
+    (the cost does not depend on them), the architecture the paper's."""
+    import torch
+
+    from symoden_bench.controllers import ControlModel, MPPI
+    from symoden_bench.controllers.bench import MPC_DTYPE
+    from symoden_bench.controllers.model import DOMAIN_TASK
+    from symoden_bench.models import build
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        task = tasks.get(DOMAIN_TASK[domain])
+        cm = (ControlModel.truth(domain) if family == "truth"
+              else ControlModel.learned(build(family, task), domain))
+        ctrl = MPPI(cm, u_max=2.0 if domain == "pendulum" else 10.0, dtype=MPC_DTYPE)
+        ctrl.reset(1)
+        q = torch.tensor([cm.q_up]) * 0.5
+        x = cm.observe(q, torch.zeros_like(q)).to(MPC_DTYPE)
+        benchmark.extra_info.update(
+            dt_s=task.dt, replan_every=ctrl.sizes["replan"], sizes=ctrl.sizes,
+            real_time_budget_s=task.dt * ctrl.sizes["replan"])
+        benchmark.pedantic(ctrl.replan, args=(x,), rounds=3, warmup_rounds=1)
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.isfinite(ctrl.plan).all()
