@@ -1,5 +1,5 @@
 """Baseline model families of the SymODEN benchmark: naive, geometric, HNN. Each is a
-`symoden_bench.field.VectorField`; the registry `symoden_bench.models` names them."""
+`symoden_bench.models.base.VectorField`; the registry `symoden_bench.models` names them."""
 
 from baselines.geometric import Geometric
 from baselines.hnn import HNN

@@ -6,12 +6,9 @@ from __future__ import annotations
 
 import torch
 
-from symoden_bench.field import Geometry, PhaseSpaceField
-from symoden_bench.nn import MLP, PositiveDefinite
-
-_L = {2: (300, 300), 3: (400, 400, 400), 4: (400, 400, 400), 5: (400, 400, 400),
-      6: (400, 400, 400)}
-_F = {2: (600, 600), 3: (700, 700), 4: (800, 800), 5: (700, 700), 6: (800, 800)}
+from symoden_bench import paper
+from symoden_bench.models.base import Geometry, PhaseSpaceField
+from symoden_bench.models.layers import MLP, PositiveDefinite
 
 
 class Geometric(PhaseSpaceField):
@@ -29,7 +26,7 @@ class Geometric(PhaseSpaceField):
 
     @classmethod
     def preset(cls, task) -> dict:
-        return {"L": _L[task.paper_task], "hidden": _F[task.paper_task]}
+        return paper.widths(cls.family, task.paper_task)
 
     def rates(self, y, p, u, M_inv):
         out = self.net(torch.cat([y, p, u], dim=-1))

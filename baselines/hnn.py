@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import torch
 
-from symoden_bench.field import Geometry, VectorField, linearize
-from symoden_bench.nn import MLP
+from symoden_bench import paper
+from symoden_bench.models.base import Geometry, VectorField, linearize
+from symoden_bench.models.layers import MLP
 
 
 class HNN(VectorField):
@@ -24,7 +25,7 @@ class HNN(VectorField):
 
     @classmethod
     def preset(cls, task) -> dict:
-        return {"hidden": (400, 400)}
+        return paper.widths(cls.family, task.paper_task)
 
     def hamiltonian(self, x):
         return self.net(x).squeeze(-1)

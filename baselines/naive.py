@@ -5,11 +5,9 @@ from __future__ import annotations
 
 import torch
 
-from symoden_bench.field import Geometry, VectorField
-from symoden_bench.nn import MLP
-
-_WIDTHS = {1: (600, 600), 2: (800, 800), 3: (1000, 1000), 4: (1200, 1200), 5: (1000, 1000),
-           6: (1200, 1200)}
+from symoden_bench import paper
+from symoden_bench.models.base import Geometry, VectorField
+from symoden_bench.models.layers import MLP
 
 
 class Naive(VectorField):
@@ -23,7 +21,7 @@ class Naive(VectorField):
 
     @classmethod
     def preset(cls, task) -> dict:
-        return {"hidden": _WIDTHS[task.paper_task]}
+        return paper.widths(cls.family, task.paper_task)
 
     def forward(self, x, u):
         return self.net(torch.cat([x, u], dim=-1))

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from symoden_bench.field import Geometry
+from symoden_bench.models.base import Geometry
 
 
 def wrap(a):

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from symoden_bench.data import Dataset, Split
-from symoden_bench.field import Geometry
+from symoden_bench.models.base import Geometry
 from symoden_bench.solvers import odeint
 
 class NonFinite(ValueError):

@@ -8,6 +8,27 @@ from __future__ import annotations
 
 FAMILIES = ("naive", "geometric", "unstructured", "symoden")
 
+# WIDTHS[family][network][paper task]: the hidden widths of appendix A (docs/paper.md), tasks 1-4;
+# tasks 5 and 6 take those of 3 and 4 (`widths`). Geometric has no task 1 model, HNN only task 1.
+_L = {1: (300, 300), 2: (300, 300), 3: (400, 400, 400), 4: (400, 400, 400)}
+_G = {1: (200, 200), 2: (200, 200), 3: (300, 300), 4: (300, 300)}
+WIDTHS = {
+    "symoden": {"L": _L, "V": {1: (50, 50), 2: (50, 50), 3: (300, 300), 4: (300, 300)}, "g": _G},
+    "unstructured": {"H": {1: (400, 400), 2: (500, 500), 3: (500, 500), 4: (600, 600)},
+                     "L": _L, "g": _G},
+    "naive": {"hidden": {1: (600, 600), 2: (800, 800), 3: (1000, 1000), 4: (1200, 1200)}},
+    "geometric": {"L": {k: _L[k] for k in (2, 3, 4)},
+                  "hidden": {2: (600, 600), 3: (700, 700), 4: (800, 800)}},
+    "hnn": {"hidden": {1: (400, 400)}},
+}
+
+
+def widths(family: str, paper_task: int) -> dict:
+    """The hidden widths, by network, of ``family``'s model of ``paper_task`` (1-6) in the
+    paper: what `symoden_bench.models.build` builds unless told otherwise."""
+    row = {5: 3, 6: 4}.get(paper_task, paper_task)
+    return {net: by_task[row] for net, by_task in WIDTHS[family].items()}
+
 # TABLE[paper task][family][split] = (mean, std); geometric has no task 1 entry
 TABLE = {
     1: {"naive": {"train": (30.82, 43.45), "test": (40.99, 56.28), "prediction": (37.87, 117.02)},

@@ -29,14 +29,14 @@ import numpy as np
 import torch
 
 from symoden_bench import data, models, tasks
-from symoden_bench.nn import set_compute_dtype
+from symoden_bench.models.layers import set_compute_dtype
 from symoden_bench.solvers import FIXED_STEP, odeint
 from symoden_bench._io import atomic_path, write_json  # noqa: F401  (callers import it here)
 from symoden_bench.store import is_run_file, training_status, write_status
 
 # the weights' dtype; "bfloat16" is mixed precision: float32 weights, activations, optimizer and
-# loss, the hidden layers' matrix products in bfloat16 (`symoden_bench.nn.MLP.compute_dtype`;
-# AMX units run them ~6x faster than float32 here)
+# loss, the hidden layers' matrix products in bfloat16
+# (`symoden_bench.models.layers.MLP.compute_dtype`; AMX units run them ~6x faster than float32)
 _DTYPES = {"float32": torch.float32, "float64": torch.float64, "bfloat16": torch.float32}
 SCHEDULES = ("constant", "cosine")
 
@@ -279,7 +279,7 @@ def group_update(task_name: str, family: str = "symoden", precision: str = "floa
     decay) over one control group's windows (default: group 1, the first forced one; HNN: its
     derivative points), as `train` makes its updates; for benchmarks and profiling. Returns
     (update, model, (x0, target, u), task); ``update()`` returns the loss before the step.
-    ``precision="bfloat16"``: mixed precision (`symoden_bench.nn.set_compute_dtype`)."""
+    ``precision="bfloat16"``: mixed precision (`symoden_bench.models.layers.set_compute_dtype`)."""
     task = tasks.get(task_name)
     config = TrainConfig(task=task.name, model=family, n_train=n_train).resolved()
     ds = data.load(task, n_train=n_train)
@@ -318,8 +318,8 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
     status). ``resume``: continue from ``checkpoint.pt`` when the folder holds one of this
     config (weights, optimizer, schedule, batch-order generator and history: the continued run
     is the uninterrupted one; wall times count the time of both parts). Subnormal floats are
-    flushed to zero (`torch.set_flush_denormal`, set when `symoden_bench.nn` is imported):
-    late in training they made CPU updates 4x slower."""
+    flushed to zero (`torch.set_flush_denormal`, set when `symoden_bench.models.layers` is
+    imported): late in training they made CPU updates 4x slower."""
     c = config.resolved()
     task = tasks.get(c.task)
     if dataset is not None and (dataset.task.name, dataset.n_train, dataset.seed) != (
@@ -330,7 +330,7 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ds = dataset or data.load(task, c.n_train, c.data_seed)
-    torch.set_flush_denormal(True)     # again for this thread: see symoden_bench.nn
+    torch.set_flush_denormal(True)     # again for this thread: see symoden_bench.models.layers
     dtype, device = _DTYPES[c.dtype], torch.device(c.device)
     torch.manual_seed(c.seed)
     model = models.build(c.model, task, **c.arch).to(device=device, dtype=dtype)

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from symoden_bench import data, models, tasks
-from symoden_bench.field import UnsupportedTask
+from symoden_bench.models.base import UnsupportedTask
 from symoden_bench.train import TrainConfig, loss_fn, training_batches
 
 PAIRS = [(f, t) for f in models.names() for t in tasks.names() if models.supports(f, tasks.get(t))]
@@ -25,6 +25,41 @@ def test_support_matrix():
 
 @pytest.mark.parametrize("family, name", PAIRS)
 def test_family_conforms(family, name, tmp_path):
+    _conforms(family, name, tmp_path)
+
+
+_NEW_FAMILY = """
+import torch
+from symoden_bench.models.base import VectorField
+from symoden_bench.models.layers import MLP
+
+class Linear(VectorField):
+    family = "linear"
+
+    def __init__(self, geometry, hidden=(8,)):
+        super().__init__(geometry, hidden=tuple(hidden))
+        self.net = MLP(geometry.obs_dim + geometry.nu, tuple(hidden), geometry.obs_dim)
+
+    @classmethod
+    def preset(cls, task):
+        return {"hidden": (8,)}
+
+    def forward(self, x, u):
+        return self.net(torch.cat([x, u], dim=-1))
+"""
+
+
+def test_a_family_added_as_documented_trains_saves_and_loads(tmp_path, monkeypatch):
+    """docs/models.md's steps: a VectorField subclass in a module of its own, added to
+    ``FAMILIES`` as "module:Class", is built, trained a step, saved and loaded like ours."""
+    (tmp_path / "my_family.py").write_text(_NEW_FAMILY)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(models.FAMILIES, "linear", "my_family:Linear")
+    assert "linear" in models.names() and models.supports("linear", tasks.get("cartpole"))
+    _conforms("linear", "cartpole", tmp_path)
+
+
+def _conforms(family, name, tmp_path):
     task = tasks.get(name)
     torch.manual_seed(0)
     model = models.build(family, task)

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from symoden_bench import models, tasks
-from symoden_bench.nn import MLP, PositiveDefinite, set_compute_dtype
+from symoden_bench.models.layers import MLP, PositiveDefinite, set_compute_dtype
 from symoden_bench.solvers import odeint
 from tests.truth import Fn, true_symoden
 

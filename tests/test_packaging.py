@@ -43,6 +43,22 @@ def test_installed_wheel_loads_every_model_from_inside_the_package(wheel, tmp_pa
     assert Path(out) == site / "symoden_bench" / "mjcf"
 
 
+@pytest.mark.parametrize("old, new, name", [("field", "models.base", "VectorField"),
+                                            ("nn", "models.layers", "MLP")])
+def test_the_old_module_names_still_import_with_a_deprecation_warning(old, new, name):
+    code = ("import warnings\n"
+            "with warnings.catch_warnings(record=True) as seen:\n"
+            "    warnings.simplefilter('always')\n"
+            f"    from symoden_bench.{old} import {name} as moved\n"
+            f"from symoden_bench.{new} import {name}\n"
+            f"assert moved is {name}\n"
+            "assert [w.category for w in seen] == [DeprecationWarning], seen\n"
+            "print(seen[0].message)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert f"symoden_bench.{new}" in out.stdout
+
+
 def test_help_imports_neither_torch_nor_mujoco():
     """``symoden-bench --help`` builds no command's arguments, so it loads neither (it took
     ~2 s when it did); a command's own --help still lists its choices."""

@@ -4,7 +4,7 @@ the right kinds and FLOP counts."""
 import torch
 
 from symoden_bench import profiling
-from symoden_bench.nn import MLP
+from symoden_bench.models.layers import MLP
 
 
 def test_an_mlp_forward_is_its_products_and_tanhs():

@@ -11,7 +11,7 @@ import torch
 
 from symoden_bench import data, metrics, models, tasks
 from symoden_bench.cli import main
-from symoden_bench.nn import MLP
+from symoden_bench.models.layers import MLP
 from symoden_bench.train import Diverged, TrainConfig, load_run, train
 from tests.truth import true_symoden
 

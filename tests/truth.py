@@ -4,7 +4,7 @@ the truth, shared by the tests of models, training and control."""
 import torch
 
 from symoden_bench import models
-from symoden_bench.field import Geometry
+from symoden_bench.models.base import Geometry
 
 
 class Fn(torch.nn.Module):

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from symoden_bench import tasks as _tasks
-from symoden_bench.field import Geometry
+from symoden_bench.models.base import Geometry
 
 DOMAIN_TASK = {"pendulum": "pendulum-embed", "cartpole": "cartpole", "acrobot": "acrobot",
                "cartpole-fa": "cartpole-fa", "acrobot-fa": "acrobot-fa"}

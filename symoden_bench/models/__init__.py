@@ -5,21 +5,30 @@
     >>> model = models.build("symoden", tasks.get("pendulum-embed"))   # the paper's widths
     >>> model(x, u)                                                      # dx/dt, (B, obs_dim)
 
-To add a family: subclass `symoden_bench.field.VectorField` (or `PhaseSpaceField`), set
-``family``, ``kinds``, ``exposes``, implement ``forward`` and ``preset``, and add the class to
-``FAMILIES`` below; the conformance tests then run it on every task it supports.
+To add a family: subclass `symoden_bench.models.base.VectorField` (or `PhaseSpaceField`), set
+``family``, ``kinds``, ``exposes``, implement ``forward`` and ``preset``, and add it to
+``FAMILIES`` below as ``"module:Class"``; the conformance tests then run it on every task it
+supports. Its building blocks are in `symoden_bench.models.layers`, the paper's widths in
+`symoden_bench.paper.widths`.
 """
 
 from __future__ import annotations
 
+import importlib
+
 import torch
 
-from baselines import HNN, Geometric, Naive
-from symoden_bench.field import Geometry, UnsupportedTask, VectorField
-from symoden_bench.models.symoden import SymODEN, Unstructured
+from symoden_bench.models.base import Geometry, UnsupportedTask, VectorField
 
-FAMILIES: dict[str, type[VectorField]] = {
-    cls.family: cls for cls in (SymODEN, Unstructured, Naive, Geometric, HNN)}
+FAMILIES: dict[str, str] = {
+    "symoden": "symoden_bench.models.symoden:SymODEN",
+    "unstructured": "symoden_bench.models.symoden:Unstructured",
+    "naive": "baselines.naive:Naive",
+    "geometric": "baselines.geometric:Geometric",
+    "hnn": "baselines.hnn:HNN",
+}
+"""Each family's class, by name, as ``"module:Class"``: imported on first use, so that a
+family's module may import this package's base and layers (``baselines`` does) in any order."""
 
 
 def names() -> tuple[str, ...]:
@@ -27,9 +36,11 @@ def names() -> tuple[str, ...]:
 
 
 def get(name: str) -> type[VectorField]:
+    """The class of family ``name``."""
     if name not in FAMILIES:
         raise KeyError(f"unknown model family {name!r}; known families: {', '.join(FAMILIES)}")
-    return FAMILIES[name]
+    module, _, cls = FAMILIES[name].partition(":")
+    return getattr(importlib.import_module(module), cls)
 
 
 def supports(name: str, task) -> bool:
@@ -71,3 +82,11 @@ def load(path, map_location="cpu") -> VectorField:
 
 __all__ = ["FAMILIES", "names", "get", "supports", "build", "build_from_spec", "save", "load",
            "SymODEN", "Unstructured", "Naive", "Geometric", "HNN", "UnsupportedTask"]
+
+
+def __getattr__(name: str):
+    # the families' classes by their class names (models.SymODEN, models.HNN, ...)
+    for family, where in FAMILIES.items():
+        if where.endswith(f":{name}"):
+            return get(family)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -9,21 +9,9 @@ from __future__ import annotations
 
 import torch
 
-from symoden_bench.field import Geometry, PhaseSpaceField, linearize
-from symoden_bench.nn import Linearized
-from symoden_bench.nn import MLP, PositiveDefinite
-
-# Hidden widths of the paper's appendix A (docs/paper.md), by paper task; 5 and 6 take those of 3 and 4.
-_L = {1: (300, 300), 2: (300, 300), 3: (400, 400, 400), 4: (400, 400, 400)}
-_G = {1: (200, 200), 2: (200, 200), 3: (300, 300), 4: (300, 300)}
-_V = {1: (50, 50), 2: (50, 50), 3: (300, 300), 4: (300, 300)}
-_H = {1: (400, 400), 2: (500, 500), 3: (500, 500), 4: (600, 600)}
-
-
-def paper_task(task) -> int:
-    """The appendix-A row whose widths a task uses (tasks 5, 6 use those of 3, 4)."""
-    return {5: 3, 6: 4}.get(task.paper_task, task.paper_task)
-
+from symoden_bench.models.base import Geometry, PhaseSpaceField, linearize
+from symoden_bench import paper
+from symoden_bench.models.layers import MLP, Linearized, PositiveDefinite
 
 class _Hamiltonian(PhaseSpaceField):
     """dq/dt = dH/dp, dp/dt = -dH/dq + g(y) u, with dH/dq through the embedding's chain rule."""
@@ -62,8 +50,7 @@ class SymODEN(_Hamiltonian):
 
     @classmethod
     def preset(cls, task) -> dict:
-        k = paper_task(task)
-        return {"L": _L[k], "V": _V[k], "g": _G[k]}
+        return paper.widths(cls.family, task.paper_task)
 
     def potential(self, y):
         return self.V_net(y)
@@ -99,8 +86,7 @@ class Unstructured(_Hamiltonian):
 
     @classmethod
     def preset(cls, task) -> dict:
-        k = paper_task(task)
-        return {"H": _H[k], "L": _L[k], "g": _G[k]}
+        return paper.widths(cls.family, task.paper_task)
 
     def hamiltonian(self, x):
         y, _ = self.geometry.split(x)

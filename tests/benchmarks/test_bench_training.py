@@ -26,7 +26,7 @@ import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from symoden_bench.nn import set_compute_dtype
+from symoden_bench.models.layers import set_compute_dtype
 from symoden_bench.train import group_update, loss_fn
 from tests.benchmarks.reference import ReferenceField, reference_loss
 
