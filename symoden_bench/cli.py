@@ -37,10 +37,6 @@ def _evaluate_run(path, solver) -> int:
     from symoden_bench import score
 
     m = score.score_run(path, solver)
-    r = m["run"]
-    print(f"{r['model']} on {m['dataset']['dataset']}: {r['n_params']} parameters, {r['epochs']} "
-          f"epochs = {r['updates']} updates (batch: {r['batch']}), trained in "
-          f"{r['train_wall_s']:.0f} s")
     print(score.describe(m))
     print(f"  written to {path}/metrics.json and {path}/evaluation.png")
     return 0
@@ -242,15 +238,9 @@ def _bench(args) -> int:
 
 
 def _profile(args) -> int:
-    import torch
-
-    from symoden_bench import models, profiling, tasks
-
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    if not models.supports(args.model, tasks.get(args.task)):
-        raise ValueError(f"model family {args.model!r} does not support task {args.task!r}")
-    p = profiling.profile_update(args.task, args.model, args.precision, repeats=args.repeats)
+    from symoden_bench import profiling
+    p = profiling.profile_update(args.task, args.model, args.precision, repeats=args.repeats,
+                                 threads=args.threads)
     print(p.table(top=args.top))
     return 0
 
@@ -291,6 +281,19 @@ def _seeds(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected integers such as 0,1,2, got {text!r}") from None
 
 
+def _task_and_family(sp, family=None) -> None:
+    """Add ``--task`` (required) and, with ``family`` (True: required; a name: its default),
+    ``--model``."""
+    from symoden_bench import models, tasks
+    sp.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK",
+                    help=f"one of: {', '.join(tasks.names(True))}")
+    if family:
+        default = None if family is True else family
+        sp.add_argument("--model", required=default is None, default=default, metavar="FAMILY",
+                        choices=models.names(), help=f"one of: {', '.join(models.names())}"
+                        + (f" (default: {default})" if default else ""))
+
+
 def _run_args(rn) -> None:
     from symoden_bench import sweep
     rn.description = ("Expand a preset into runs (task x family x size x horizon x seed), train "
@@ -325,14 +328,13 @@ def _report_args(rp) -> None:
 
 
 def _score_args(sc) -> None:
-    from symoden_bench import tasks
     sc.description = ("Score a model that is not ours with the benchmark's metrics: a torch "
                       "vector field f(x, u) -> dx/dt (--field MODULE:ATTR, a module instance, a "
                       "class or a function named make that builds one), or a .npz of predicted "
                       "trajectories (--predictions; format in symoden_bench.score). With "
                       "--results the scores join a results store, beside our families in its "
                       "report.")
-    sc.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK")
+    _task_and_family(sc)
     how = sc.add_mutually_exclusive_group(required=True)
     how.add_argument("--predictions", metavar="FILE.npz", help="predicted trajectories")
     how.add_argument("--field", metavar="MODULE:ATTR", help="an importable vector field")
@@ -362,7 +364,6 @@ def _data_args(d) -> None:
 
 
 def _train_args(t) -> None:
-    from symoden_bench import models, tasks
     from symoden_bench.train import SCHEDULES, TrainConfig
 
     c = TrainConfig()
@@ -370,10 +371,7 @@ def _train_args(t) -> None:
                      f"by default: {c.n_train} initial conditions, tau = {c.tau}, {c.epochs} "
                      f"epochs of one Adam update per control group), store the run (config, "
                      f"history, checkpoint) and evaluate it.")
-    t.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK",
-                   help=f"one of: {', '.join(tasks.names(True))}")
-    t.add_argument("--model", required=True, choices=models.names(), metavar="FAMILY",
-                   help=f"one of: {', '.join(models.names())}")
+    _task_and_family(t, family=True)
     for flag, kind, what in (  # TrainConfig's fields, with its defaults
             ("epochs", _count(1), "epochs"), ("n-train", _count(1), "training initial conditions"),
             ("tau", _count(1), "time horizon"), ("seed", _count(0), "training seed"),
@@ -491,15 +489,11 @@ def _bench_args(b) -> None:
 
 
 def _profile_args(pr) -> None:
-    from symoden_bench import models, tasks
     pr.description = ("Time every operation of one training update at the paper's settings (one "
                       "control group's windows, a fresh model), grouped by kind: wide and thin "
                       "matrix products (with their achieved GFLOP/s), large and small other "
                       "operations, and the time outside operations (Python, autograd). CPU.")
-    pr.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK",
-                    help=f"one of: {', '.join(tasks.names(True))}")
-    pr.add_argument("--model", default="symoden", choices=models.names(), metavar="FAMILY",
-                    help=f"one of: {', '.join(models.names())} (default: symoden)")
+    _task_and_family(pr, family="symoden")
     pr.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
                     help="float32 (default) or bfloat16 mixed precision")
     pr.add_argument("--repeats", type=_count(1), default=3,

@@ -34,7 +34,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from symoden_bench import systems
+from symoden_bench import systems, tasks
 from symoden_bench.tasks import Task
 from symoden_bench._io import atomic_path
 
@@ -225,9 +225,7 @@ def load(task: Task | str, n_train: int = 64, seed: int = 0, cache_dir=None, *,
 
     ``refresh`` regenerates it whatever the cache holds; ``progress`` shows a progress bar.
     """
-    if isinstance(task, str):
-        from symoden_bench import tasks
-        task = tasks.get(task)
+    task = tasks.get(task)
     _check_sizes(n_train, seed)
     path = cache_path(task, n_train, seed, cache_dir)
     if path.exists() and not refresh:

@@ -124,9 +124,6 @@ def learned_functions(model, task, n: int = 1024) -> dict:
     return out
 
 
-SPLITS = ("train", "test", "prediction")
-
-
 def prediction_scores(ds: Dataset, preds: dict) -> dict:
     """The scores that need only predicted trajectories of the three splits (``preds[name]``
     shaped as ``ds.<name>.x``): per-trajectory errors, MSE(t) and the analytic energy along a test
@@ -148,8 +145,7 @@ def prediction_scores(ds: Dataset, preds: dict) -> dict:
                             f"overflows float64")
     test = ds.test
     out["mse_t"] = ((preds["test"] - test.x) ** 2).sum(-1).mean(0).tolist()
-    zero = [i for i, u in enumerate(task.controls) if not any(u)][0]
-    k = zero * test.n_ic                                 # first test trajectory with u = 0
+    k = task.zero_control * test.n_ic                   # first test trajectory with u = 0
     out["energy_along_test"] = {"t": test.t.tolist(), "true": task.energy(test.x[k]).tolist(),
                                 "predicted": task.energy(preds["test"][k]).tolist()}
     E = task.energy(preds["prediction"])

@@ -142,8 +142,7 @@ def sizes_figure(task_id: str, ours: dict, paper: dict | None, path) -> Path:
 
 
 def _save(fig, path) -> Path:
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     path = Path(path)
     try:
         with atomic_path(path) as tmp:

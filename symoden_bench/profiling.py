@@ -146,10 +146,16 @@ def op_times(fn, repeats: int = 3, warmup: int = 2, title: str = "") -> OpTimes:
 
 
 def profile_update(task_name: str, family: str = "symoden", precision: str = "float32",
-                   repeats: int = 3) -> OpTimes:
-    """`op_times` of one training update (`symoden_bench.train.group_update`) at the paper's settings."""
+                   repeats: int = 3, threads: int | None = None) -> OpTimes:
+    """`op_times` of one training update (`symoden_bench.train.group_update`) at the paper's
+    settings, on ``threads`` torch threads (default: torch's)."""
+    from symoden_bench import models, tasks
     from symoden_bench.train import group_update
 
+    if not models.supports(family, tasks.get(task_name)):
+        raise ValueError(f"model family {family!r} does not support task {task_name!r}")
+    if threads:
+        torch.set_num_threads(threads)
     update, model, (x0, target, _), task = group_update(task_name, family, precision)
     what = (f"{len(x0)} windows x tau {target.shape[1]}" if type(model).fits == "trajectory"
             else f"{len(x0)} derivative points")

@@ -23,8 +23,6 @@ import torch
 
 from symoden_bench import data, metrics, tasks
 
-PREDICTION_SPLITS = metrics.SPLITS
-
 
 class _Field(torch.nn.Module):
     """A plain callable f(x, u) -> dx/dt as a module (integrated in float64)."""
@@ -40,7 +38,7 @@ class _Field(torch.nn.Module):
 def score_model(f, task, n_train: int = 64, data_seed: int = 0, solver: str = "rk4") -> dict:
     """Every metric of a vector field ``f(x, u) -> dx/dt`` (a torch module, or any callable on
     float64 tensors x (B, obs), u (B, nu)) on the task's dataset, integrated with ``solver``."""
-    task = tasks.get(task) if isinstance(task, str) else task
+    task = tasks.get(task)
     model = f if isinstance(f, torch.nn.Module) else _Field(f)
     ds = data.load(task, n_train, data_seed)
     hook = model.register_forward_hook(_dx_dt_shape)
@@ -80,7 +78,7 @@ def check_finite(m: dict, what: str) -> dict:
 def template(task, n_train: int = 64, data_seed: int = 0) -> dict:
     """What a predictor needs: per split, the shape of the expected array, the true first states
     x0 (B, obs) and the controls u (B, nu); and dt."""
-    task = tasks.get(task) if isinstance(task, str) else task
+    task = tasks.get(task)
     ds = data.load(task, n_train, data_seed)
     return {"task": ds.name, "dt": task.dt,
             **{name: {"shape": s.x.shape, "x0": s.x[:, 0], "u": s.u}
@@ -91,7 +89,7 @@ def write_predictions(path, preds: dict) -> Path:
     """Save ``preds`` (split name -> array) in the predictions format."""
     path = Path(path)
     np.savez_compressed(path, **{k: np.asarray(preds[k], dtype=np.float64)
-                                 for k in PREDICTION_SPLITS})
+                                 for k in data.SPLITS})
     return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
 
 
@@ -105,18 +103,18 @@ def read_predictions(path) -> dict:
     if not isinstance(f, np.lib.npyio.NpzFile):
         raise ValueError(f"{path}: not a readable .npz predictions file (a single array)")
     with f:
-        missing = [k for k in PREDICTION_SPLITS if k not in f.files]
+        missing = [k for k in data.SPLITS if k not in f.files]
         if missing:
             raise ValueError(f"{path}: missing array(s) {', '.join(missing)}; a predictions "
-                             f"file holds {', '.join(PREDICTION_SPLITS)}")
-        return {k: f[k] for k in PREDICTION_SPLITS}
+                             f"file holds {', '.join(data.SPLITS)}")
+        return {k: f[k] for k in data.SPLITS}
 
 
 def score_predictions(preds, task, n_train: int = 64, data_seed: int = 0) -> dict:
     """The scores of predicted trajectories (a dict of arrays or a predictions file): errors of
     the three splits, MSE(t), energy along a test trajectory, energy drift. (The off-distribution
     scores need a model to integrate: `score_model`.)"""
-    task = tasks.get(task) if isinstance(task, str) else task
+    task = tasks.get(task)
     if not isinstance(preds, dict):
         preds = read_predictions(preds)
     ds = data.load(task, n_train, data_seed)
@@ -124,9 +122,15 @@ def score_predictions(preds, task, n_train: int = 64, data_seed: int = 0) -> dic
 
 
 def describe(m: dict) -> str:
-    """The scores ``m`` as indented lines of text: each split's mean and std, the energy drift
-    and, where the model has them, the learned M^-1, V, g against the truth."""
-    lines = [f"  {'split':<22} {'mean':>12} {'std':>12}   (per-trajectory squared error)"]
+    """The scores ``m`` as lines of text: the run (for a run of ours), each split's mean and std,
+    the energy drift and, where the model has them, the learned M^-1, V, g against the truth."""
+    lines = []
+    if "run" in m:
+        r = m["run"]
+        lines.append(f"{r['model']} on {m['dataset']['dataset']}: {r['n_params']} parameters, "
+                     f"{r['epochs']} epochs = {r['updates']} updates (batch: {r['batch']}), "
+                     f"trained in {r['train_wall_s']:.0f} s")
+    lines.append(f"  {'split':<22} {'mean':>12} {'std':>12}   (per-trajectory squared error)")
     rows = [(s, m[s]) for s in data.SPLITS]
     if "prediction_unseen" in m:
         rows.append(("prediction, unseen ICs", m["prediction_unseen"]))

@@ -72,6 +72,11 @@ class Task:
         return len(self.controls[0])
 
     @property
+    def zero_control(self) -> int:
+        """The index of u = 0 in ``controls`` (its group of trajectories is the unforced one)."""
+        return next(i for i, u in enumerate(self.controls) if not any(u))
+
+    @property
     def obs_names(self) -> tuple[str, ...]:
         return self.sys.observation_names(self.observation)
 
@@ -148,8 +153,11 @@ def names(ablations: bool = False) -> tuple[str, ...]:
     return tuple(t.name for t in _TASKS if ablations or not t.ablation)
 
 
-def get(name: str) -> Task:
-    """The task called ``name``, or its versioned id (``pendulum-embed-v1``)."""
+def get(name: str | Task) -> Task:
+    """The task called ``name``, or its versioned id (``pendulum-embed-v1``); a `Task` is
+    returned as it is."""
+    if isinstance(name, Task):
+        return name
     task = _REGISTRY.get(name)
     if task is None:
         base, _, version = name.rpartition("-v")

@@ -252,8 +252,7 @@ def training_batches(config: TrainConfig, ds: data.Dataset):
     trajectories' interior points with central-difference derivatives (N, obs)."""
     task = ds.task
     if models.get(config.model).fits == "derivative":
-        zero = [i for i, u in enumerate(task.controls) if not any(u)][0]
-        x = ds.train.x[ds.train.group(zero)]                                 # (n_ic, T, obs)
+        x = ds.train.x[ds.train.group(task.zero_control)]                    # (n_ic, T, obs)
         deriv = (x[:, 2:] - x[:, :-2]) / (2 * task.dt)
         x0 = x[:, 1:-1].reshape(-1, x.shape[-1])
         return x0, deriv.reshape(-1, x.shape[-1]), np.zeros((len(x0), task.nu)), \

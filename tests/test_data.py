@@ -154,6 +154,9 @@ def test_task_registry():
         t = tasks.get(name)
         assert t.sys.substeps(t.dt) == 4
         assert t.sys.nq == t.nq and t.sys.nu == t.nu
+        assert tasks.get(t) is t                                   # a Task is taken as it is
+        assert not any(t.controls[t.zero_control])
+    assert tasks.get("cartpole").zero_control == 2 and tasks.get("cartpole-fa").zero_control == 0
 
 
 def test_cli_data_generates_then_reuses(tmp_path, capsys):

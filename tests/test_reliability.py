@@ -105,10 +105,10 @@ def test_workers_die_with_their_sweep_and_hold_the_store_until_then(tmp_path):
 def _predictions(tmp_path, scale=None):
     import numpy as np
 
-    from symoden_bench import score
+    from symoden_bench import data, score
     t = score.template("pendulum-qp", n_train=4)
     preds = {k: np.repeat(t[k]["x0"][:, None], t[k]["shape"][1], axis=1)
-             for k in score.PREDICTION_SPLITS}
+             for k in data.SPLITS}
     if scale is not None:
         preds["test"] = preds["test"] * 0 + scale
     return str(score.write_predictions(tmp_path / f"p{scale}.npz", preds))
