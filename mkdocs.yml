@@ -63,6 +63,7 @@ plugins:
 
 nav:
   - Home: index.md
+  - Architecture: architecture.md
   - Tasks and conventions: tasks.md
   - Runner and store: runner.md
   - Reliability: reliability.md
