@@ -213,10 +213,10 @@ class Scenario:
 # the true model (success: within 0.05 of the target, held 1 s, by the end):
 # - pendulum: the paper's K_d = 3 on dq/dt (= 9 on p, M = 1/3): 7.3 s to target, peak |u| 5.2;
 # - cartpole: K_d = 2 on dq/dt: 4.4 s, peak 4.5 (1 on dq/dt: 6.3 s; 3: not settled in the 8 s);
-# - acrobot: K_d = 4 on dq/dt, the smallest integer gain that settles within the 20 s: 14.55 s,
-#   peak 34.9 N m (1, the public code's: +-0.29 rad at the end; 2: 0.07 rad; 3: 19.2 s). On p,
-#   K_d = 2 settles from 8.3 s with peak 18 N m: damping on p is kinder to the acrobot, whose M
-#   at hanging is large.
+# - acrobot: K_d = 8 on dq/dt: 9.1 s, peak |u| 8.2 N m (elbow) and 25.7 (shoulder), within the
+#   environment's limits 10 and 40 (1, the public code's: +-0.29 rad at the end; 2: 0.07 rad;
+#   3: 19.2 s; 4: 14.55 s but the elbow at 12.1; 6: 10.05 s, elbow 10.3; 10: 11.15 s; 12: 13.1 s).
+#   On p, K_d = 2 settles from 8.25 s with peaks 6.0 and 18.1.
 SCENARIOS = {
     "pendulum-swingup": Scenario("pendulum-swingup", "pendulum-embed",
                                  {"K_d": 3.0, "a": -1.0, "damping_on": "v"}, (0.0016,), (0.0,),
@@ -226,7 +226,7 @@ SCENARIOS = {
         {"K_d": 2.0, "a": -1.0, "K_p": np.diag([1.0, 0.0]), "q_target": np.zeros(2),
          "damping_on": "v"}, (1.0, 2.0), (0.0, 0.0), (0.0, 0.0), 400),
     "acrobot-fa-upright": Scenario("acrobot-fa-upright", "acrobot-fa",
-                                   {"K_d": 4.0, "a": -1.0, "damping_on": "v"}, (0.05, 0.0),
+                                   {"K_d": 8.0, "a": -1.0, "damping_on": "v"}, (0.05, 0.0),
                                    (0.0, 0.0), (np.pi, 0.0), 400),
 }
 

@@ -35,7 +35,8 @@ def _renderer(model, width: int, height: int):
         raise RenderError(f"{hint()} ({type(e).__name__}: {e})") from e
 
 
-def _label(frame: np.ndarray, text: str) -> np.ndarray:
+def label(frame: np.ndarray, text: str) -> np.ndarray:
+    """``frame`` (H, W, 3) uint8 with ``text`` in white on a black box, top left."""
     from PIL import Image, ImageDraw
 
     img = Image.fromarray(frame)
@@ -87,7 +88,7 @@ def frames(source, q, *, ghost_q=None, labels=None, width: int = 480, height: in
                     r.scene.geoms[i].rgba[3] = GHOST_ALPHA
             out[k] = r.render()
             if labels is not None:
-                out[k] = _label(out[k], labels[k])
+                out[k] = label(out[k], labels[k])
     finally:
         r.close()
     return out

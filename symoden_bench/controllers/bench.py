@@ -462,6 +462,9 @@ def merge(sources, out) -> list[dict]:
         details["not_run"] += d["not_run"]
         details["scenarios"].update(d["scenarios"])
         details["videos"].update(d.get("videos", {}))
+        for name in d["scenarios"]:             # a folder written before cells.json named them
+            if name not in details["videos"] and (src / f"video-{name}.mp4").exists():
+                details["videos"][name] = f"video-{name}.mp4"
         if src.resolve() != out.resolve():
             for f in [*src.glob("path-*.png"), *src.glob("video-*.mp4")]:
                 shutil.copy2(f, out / f.name)

@@ -13,8 +13,10 @@ import numpy as np
 
 from symoden_bench._io import atomic_path
 
-TILE = (240, 176)
+TILE = (240, 192)
 """Width, height of a video tile, pixels (multiples of 8, the mp4 encoder's block)."""
+LABEL_H = 16
+"""Height of a tile's label strip, pixels (the picture below it is TILE's height less this)."""
 COLUMNS = 4
 """Tiles per row of the video grid."""
 MAX_FPS = 25.0
@@ -157,9 +159,14 @@ def grid_video(group, path) -> Path:
         q, _ = task.unobserve(ep.x[0])
         q = hold_last_finite(q, q[0])[::stride]
         t = dt * np.arange(len(ep.x[0]))[::stride]
-        outcome = ("success" if ep.success[0] else "fail")
-        labels = [f"{c.row['family']} {c.row['controller']} t={tk:4.1f}s {outcome}" for tk in t]
-        tiles.append(render.frames(task.sys, q, labels=labels, width=TILE[0], height=TILE[1]))
+        outcome = "success" if ep.success[0] else "failure"
+        image = render.frames(task.sys, q, width=TILE[0], height=TILE[1] - LABEL_H)
+        # the label on a strip above the picture, not over it (an upright link reaches the top)
+        strip = np.zeros((len(t), LABEL_H, TILE[0], 3), dtype=np.uint8)
+        for k, tk in enumerate(t):
+            strip[k] = render.label(strip[k], f"{c.row['family']} {c.row['controller']}: "
+                                              f"{outcome}  t = {tk:4.1f} s")
+        tiles.append(np.concatenate([strip, image], axis=1))
     rows = math.ceil(len(tiles) / COLUMNS)
     cols = min(COLUMNS, len(tiles))
     T = tiles[0].shape[0]
