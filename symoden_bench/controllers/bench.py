@@ -139,11 +139,6 @@ def wilson(k: int, n: int, confidence: float = 0.95) -> list[float]:
     return [float(ci.low), float(ci.high)]
 
 
-def _median(a) -> float | None:
-    a = np.asarray(a, dtype=float)
-    return None if a.size == 0 else float(np.median(a))
-
-
 # --- models -------------------------------------------------------------------------------------
 @dataclass
 class ModelRun:
@@ -303,9 +298,9 @@ def run_cell(scenario: Scenario | str, family: str, controller_name: str, model=
     k = int(ok.sum())
     row = {"scenario": s.name, "family": family, "controller": controller_name,
            "model_run": model_run, "n": n, "successes": k, "success_ci": wilson(k, n),
-           "median_time_to_target_s": _median(ep.time_to_target_s[ok]),
-           "median_peak_abs_u": _median(ep.peak_abs_u[ok]),
-           "median_effort": _median(ep.effort[ok]),
+           "median_time_to_target_s": _nanmedian(ep.time_to_target_s[ok]),
+           "median_peak_abs_u": _nanmedian(ep.peak_abs_u[ok]),
+           "median_effort": _nanmedian(ep.effort[ok]),
            # the batched call's wall time shared among the N episodes it controls
            "ms_per_step": ep.ms_per_step / n}
     err = path["err"]
@@ -324,6 +319,7 @@ def run_cell(scenario: Scenario | str, family: str, controller_name: str, model=
 
 
 def _nanmedian(a) -> float | None:
+    """The median of the finite entries of ``a``; None where there are none."""
     a = np.asarray(a, dtype=float)
     a = a[np.isfinite(a)]
     return None if a.size == 0 else float(np.median(a))
@@ -457,6 +453,8 @@ def merge(sources, out) -> list[dict]:
             details = {**d, "cells": [], "not_run": [], "scenarios": {}, "videos": {}}
         elif d["n"] != details["n"] or d["success_rule"] != details["success_rule"]:
             raise BenchError(f"{src} was run with another n or success rule than {sources[0]}")
+        for k, v in d.items():                  # keys a folder written earlier lacks
+            details.setdefault(k, v)
         rows += r["rows"]
         details["cells"] += d["cells"]
         details["not_run"] += d["not_run"]
