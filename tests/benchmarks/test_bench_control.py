@@ -38,10 +38,13 @@ def test_closed_loop_step(benchmark, scenario):
 
 
 MPC_FAMILIES = ("truth", "naive", "geometric", "unstructured", "symoden")
+MPC_CASES = [pytest.param(d, f, id=f"{d}-{f}",
+                          # seconds per call: in the default suite only where they are cheap
+                          marks=pytest.mark.slow if d != "pendulum" and f != "truth" else ())
+             for d in ("pendulum", "cartpole", "acrobot") for f in MPC_FAMILIES]
 
 
-@pytest.mark.parametrize("family", MPC_FAMILIES)
-@pytest.mark.parametrize("domain", ["pendulum", "cartpole", "acrobot"])
+@pytest.mark.parametrize("domain, family", MPC_CASES)
 def test_mpc_control_step(benchmark, domain, family):
     """One MPPI replanning step (the frozen SIZES, float32 rollouts as the control benchmark
     runs them, one torch thread) for ONE state: what a single controlled system waits for each
