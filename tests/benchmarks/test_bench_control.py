@@ -65,7 +65,7 @@ def test_mpc_control_step(benchmark, domain, family):
               else ControlModel.learned(build(family, task), domain))
         ctrl = MPPI(cm, u_max=2.0 if domain == "pendulum" else 10.0, dtype=MPC_DTYPE)
         ctrl.reset(1)
-        q = torch.tensor([cm.q_up]) * 0.5
+        q = torch.as_tensor(cm.q_up[None]) * 0.5
         x = cm.observe(q, torch.zeros_like(q)).to(MPC_DTYPE)
         benchmark.extra_info.update(
             dt_s=task.dt, replan_every=ctrl.sizes["replan"], sizes=ctrl.sizes,
