@@ -125,10 +125,17 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
                  "--controllers", "mppi", "--n", "2", "--store", str(store), "--no-video",
                  "--out", str(other)]) == 0
     merged = bench.merge([out, other], tmp_path / "merged")
-    assert [(r["family"], r["controller"]) for r in merged] == [
-        ("truth", "swingup-lqr"), ("symoden", "swingup-lqr"), ("naive", "mppi")]
+    assert [(r["family"], r["controller"]) for r in merged] == [       # in the table's order
+        ("truth", "swingup-lqr"), ("naive", "mppi"), ("symoden", "swingup-lqr")]
     cells = json.loads((tmp_path / "merged" / "cells.json").read_text())
     assert len(cells["cells"]) == 3 and {c["family"] for c in cells["not_run"]} == {
         "naive", "geometric"}
     assert "| pendulum-swingup-u2 | naive | mppi | " in (
         tmp_path / "merged" / "report.md").read_text()
+    # the scenario's figure from each source, under its own name; a dropped cell leaves no row
+    report = (tmp_path / "merged" / "report.md").read_text()
+    assert "(path-pendulum-swingup-u2.png)" in report
+    assert "(path-pendulum-swingup-u2-1.png)" in report
+    kept = bench.merge([out, other], tmp_path / "kept", drop=[(1, "pendulum-swingup-u2", "naive",
+                                                                "mppi")])
+    assert [r["family"] for r in kept] == ["truth", "symoden"]

@@ -434,10 +434,12 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
     return rows
 
 
-def merge(sources, out) -> list[dict]:
+def merge(sources, out, drop=()) -> list[dict]:
     """One benchmark folder ``out`` from the folders ``sources`` that `run` wrote (with the same
-    n), e.g. the scenarios run apart: rows, cells and figures together, a cell run in one source
-    no longer listed as not run in another. Returns the rows."""
+    n), e.g. the scenarios run apart: rows, cells, figures and videos together (a scenario in
+    several sources keeps each one's figure and video), a cell run in one source no longer
+    listed as not run in another. ``drop``: (source index, scenario, family, controller) cells
+    left out (a video already rendered still shows them). Returns the rows."""
     import shutil
 
     from symoden_bench.controllers import bench_report
@@ -445,27 +447,38 @@ def merge(sources, out) -> list[dict]:
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    drop = {tuple(d) for d in drop}
     rows, details = [], None
-    for src in map(Path, sources):
+    for i, src in enumerate(map(Path, sources)):
         r = json.loads((src / "results.json").read_text())
         d = json.loads((src / "cells.json").read_text())
         if details is None:
-            details = {**d, "cells": [], "not_run": [], "scenarios": {}, "videos": {}}
+            details = {**d, "cells": [], "not_run": [], "scenarios": {}, "videos": {},
+                       "figures": {}}
         elif d["n"] != details["n"] or d["success_rule"] != details["success_rule"]:
             raise BenchError(f"{src} was run with another n or success rule than {sources[0]}")
         for k, v in d.items():                  # keys a folder written earlier lacks
             details.setdefault(k, v)
-        rows += r["rows"]
-        details["cells"] += d["cells"]
+        for row, cell in zip(r["rows"], d["cells"]):
+            if (i, row["scenario"], row["family"], row["controller"]) not in drop:
+                rows.append(row)
+                details["cells"].append(cell)
         details["not_run"] += d["not_run"]
         details["scenarios"].update(d["scenarios"])
-        details["videos"].update(d.get("videos", {}))
-        for name in d["scenarios"]:             # a folder written before cells.json named them
-            if name not in details["videos"] and (src / f"video-{name}.mp4").exists():
-                details["videos"][name] = f"video-{name}.mp4"
-        if src.resolve() != out.resolve():
-            for f in [*src.glob("path-*.png"), *src.glob("video-*.mp4")]:
-                shutil.copy2(f, out / f.name)
+        for name in d["scenarios"]:
+            for kind, f in (("figures", src / f"path-{name}.png"),
+                            ("videos", src / f"video-{name}.mp4")):
+                if not f.exists():
+                    continue
+                dest = f.name if f.name not in _listed(details) else f"{f.stem}-{i}{f.suffix}"
+                if src.resolve() != out.resolve():
+                    shutil.copy2(f, out / dest)
+                details[kind].setdefault(name, [])
+                details[kind][name] = _as_list(details[kind][name]) + [dest]
+    order = {k: i for i, k in enumerate([*SCENARIOS, *FAMILIES, *CONTROLLERS])}
+    pairs = sorted(zip(rows, details["cells"]), key=lambda rc: tuple(
+        order.get(rc[0][k], len(order)) for k in ("scenario", "family", "controller")))
+    rows, details["cells"] = [r for r, _ in pairs], [c for _, c in pairs]
     done = {(r["scenario"], r["family"], r["controller"]) for r in rows}
     details["not_run"] = [c for c in details["not_run"]
                           if (c["scenario"], c["family"], c["controller"]) not in done]
@@ -473,6 +486,15 @@ def merge(sources, out) -> list[dict]:
     write_json(out / "cells.json", details)
     bench_report.page(out, {"rows": rows}, details)
     return rows
+
+
+def _as_list(v) -> list:
+    return [v] if isinstance(v, str) else list(v)
+
+
+def _listed(details) -> set:
+    return {f for kind in ("figures", "videos") for v in details[kind].values()
+            for f in _as_list(v)}
 
 
 def _damping(law: dict, mr: ModelRun | None) -> dict:

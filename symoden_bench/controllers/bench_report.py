@@ -84,11 +84,14 @@ def page(out, results: dict, cells: dict) -> Path:
                                      f"{s['why']}: {s['reason']}" for s in cells["not_run"]]
         parts += [""]
     for name, sc in cells["scenarios"].items():
-        parts += [f"## {name}", "", sc["about"] + ".", "",
-                  f"![prediction error along the path](path-{name}.png)", ""]
-        v = cells.get("videos", {}).get(name, "")
-        parts += [f"[Video: initial state 0, every attempt]({v})" if v.endswith(".mp4")
-                  else f"(video {v})", ""]
+        parts += [f"## {name}", "", sc["about"] + ".", ""]
+        figures = cells.get("figures", {}).get(name, [f"path-{name}.png"])
+        for f in [figures] if isinstance(figures, str) else figures:
+            parts += [f"![prediction error along the path]({f})", ""]
+        videos = cells.get("videos", {}).get(name, "")
+        for v in [videos] if isinstance(videos, str) else videos:
+            parts += [f"[Video: initial state 0, every attempt]({v})" if v.endswith(".mp4")
+                      else f"(video {v})", ""]
     path = out / "report.md"
     with atomic_path(path) as tmp:
         Path(tmp).write_text("\n".join(parts))
