@@ -110,8 +110,8 @@ def success_figure(rows, path) -> Path:
         rate = np.array([r["successes"] / r["n"] for r in group])
         lo = rate - np.array([r["success_ci"][0] for r in group])
         hi = np.array([r["success_ci"][1] for r in group]) - rate
-        ax.bar(range(len(group)), rate, yerr=[lo, hi], capsize=3,
-               color=["k" if r["family"] == "truth" else "C0" for r in group])
+        ax.bar(range(len(group)), rate, yerr=[lo, hi], capsize=3, ecolor="C3",
+               color=["0.45" if r["family"] == "truth" else "C0" for r in group])
         ax.set_xticks(range(len(group)), [f"{r['family']}\n{r['controller']}" for r in group],
                       fontsize=7, rotation=30)
         ax.set(ylim=(0, 1.05), title=name, ylabel="success rate")
