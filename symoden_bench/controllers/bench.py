@@ -447,6 +447,9 @@ def merge(sources, out, drop=()) -> list[dict]:
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if all(Path(src).resolve() != out.resolve() for src in sources):
+        for f in [*out.glob("path-*.png"), *out.glob("video-*.mp4")]:   # an earlier merge's
+            f.unlink()
     drop = {tuple(d) for d in drop}
     rows, details = [], None
     for i, src in enumerate(map(Path, sources)):
@@ -480,8 +483,12 @@ def merge(sources, out, drop=()) -> list[dict]:
         order.get(rc[0][k], len(order)) for k in ("scenario", "family", "controller")))
     rows, details["cells"] = [r for r, _ in pairs], [c for _, c in pairs]
     done = {(r["scenario"], r["family"], r["controller"]) for r in rows}
-    details["not_run"] = [c for c in details["not_run"]
-                          if (c["scenario"], c["family"], c["controller"]) not in done]
+    not_run = {}                                # one entry a cell, a refusal over a missing model
+    for c in details["not_run"]:
+        key = (c["scenario"], c["family"], c["controller"])
+        if key not in done and (key not in not_run or c["why"] == "refused"):
+            not_run[key] = c
+    details["not_run"] = list(not_run.values())
     write_json(out / "results.json", {"rows": rows})
     write_json(out / "cells.json", details)
     bench_report.page(out, {"rows": rows}, details)
