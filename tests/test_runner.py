@@ -229,19 +229,25 @@ def test_a_control_section_drives_each_learned_model_once(tmp_path, monkeypatch)
                                "at step 3"}
 
 
-def test_a_runs_peak_memory_is_its_own_not_the_workers(tmp_path):
+def test_a_runs_peak_memory_is_its_own_not_the_workers():
     # a pool worker runs many runs: the peak it reports after each must not carry an earlier
-    # run's. Touch 400 MiB, free it, reset: the peak read afterwards is far below it
-    import numpy as np
-    big = np.ones(400 * 2**20 // 8)
-    before = runner._peak_MiB()
-    del big
-    assert before > 400
-    assert runner._reset_peak() == "run"
-    small = np.ones(2**20)
-    after = runner._peak_MiB()
+    # run's. In a fresh process, as a worker is (pytest's own has grown by then): touch 400 MiB,
+    # free it, reset; the peak read afterwards is far below it
+    script = """
+import numpy as np
+from symoden_bench import runner
+big = np.ones(400 * 2**20 // 8)
+before = runner._peak_MiB()
+del big
+scope = runner._reset_peak()
+small = np.ones(2**20)
+print(before, scope, runner._peak_MiB())
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         check=True).stdout.split()
+    before, scope, after = float(out[0]), out[1], float(out[2])
+    assert before > 400 and scope == "run"
     assert after < before - 300, (before, after)
-    del small
 
 
 def test_a_store_of_another_preset_or_a_renamed_run_is_refused_before_any_run(tmp_path):

@@ -246,8 +246,12 @@ def _python(code, env):
 
 def test_import_chooses_offscreen_gl():
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
-    code = "import symoden_bench, os, sys; print(os.environ['MUJOCO_GL'], 'mujoco' in sys.modules)"
-    assert _python(code, env) == "egl True"
+    # the package chooses the backend at import and loads MuJoCo only when a system is first
+    # used, so mujoco is imported under the chosen backend
+    code = ("import symoden_bench, os, sys; early = 'mujoco' in sys.modules; "
+            "from symoden_bench import systems; "
+            "print(os.environ['MUJOCO_GL'], early, 'mujoco' in sys.modules)")
+    assert _python(code, env) == "egl False True"
     # a value the user chose is kept ("osmesa" would do, but importing mujoco under it fails
     # where libosmesa6 is not installed)
-    assert _python(code, {**env, "MUJOCO_GL": "disable"}) == "disable True"
+    assert _python(code, {**env, "MUJOCO_GL": "disable"}) == "disable False True"
