@@ -1,248 +1,10 @@
-"""The ``symoden-bench`` command line."""
+"""The arguments of each ``symoden-bench`` command, and their types."""
 
 from __future__ import annotations
 
 import argparse
-import shlex
-import signal
-import sys
-import time
 
-
-def _data(args) -> int:
-    from symoden_bench import data, tasks
-
-    names = args.task or list(tasks.names())
-    try:
-        chosen = [tasks.get(n) for n in names]
-    except KeyError as e:
-        print(f"error: {e.args[0]}", file=sys.stderr)
-        return 2
-    paths = [data.cache_path(task, args.n_train, args.seed, args.cache_dir)    # checked: sizes
-             for task in chosen]
-    print(f"datasets: {len(chosen)} tasks, {args.n_train} training initial conditions, "
-          f"seed {args.seed}, cache {args.cache_dir or data.default_cache_dir()}")
-    for task, path in zip(chosen, paths):
-        cached = path.exists() and not args.refresh
-        t0 = time.perf_counter()
-        ds = data.load(task, args.n_train, args.seed, args.cache_dir, refresh=args.refresh,
-                       progress=not args.quiet)
-        how = "read from cache" if cached else "generated"
-        print(f"\n{ds.summary()}\n  {how} in {time.perf_counter() - t0:.2f} s")
-    print(f"\n{len(chosen)} datasets ready in {args.cache_dir or data.default_cache_dir()}")
-    return 0
-
-
-def _evaluate_run(path, solver) -> int:
-    from symoden_bench import score
-
-    m = score.score_run(path, solver)
-    print(score.describe(m))
-    print(f"  written to {path}/metrics.json and {path}/evaluation.png")
-    return 0
-
-
-def _train(args) -> int:
-    import dataclasses
-
-    from symoden_bench.train import Diverged, TrainConfig, claim_run_folder, train
-
-    fields = {f.name for f in dataclasses.fields(TrainConfig)} & set(vars(args))
-    config = TrainConfig(**{k: getattr(args, k) for k in fields},
-                         dtype="float64" if args.float64 else args.precision)
-    try:
-        c = config.resolved()
-    except KeyError as e:
-        print(f"error: {e.args[0]}", file=sys.stderr)
-        return 2
-    out = args.out or f"runs/{c.task}-{c.model}-n{c.n_train}-s{c.seed}"
-    finished = claim_run_folder(out, c, resume=args.resume, force=args.force)
-    if finished:
-        print(finished)
-        return 0
-    print(f"training {c.model} on {c.task}: {c.epochs} epochs = {c.updates} Adam updates "
-          f"(batch: {c.batch}), lr {c.lr:g}, weight decay {c.weight_decay:g}, tau {c.tau}, "
-          f"{c.solver}, {c.dtype}{', compiled' if c.compile else ''}, {c.device}; "
-          f"run folder {out}")
-    try:
-        run = train(c, out, progress=not args.quiet, resume=args.resume)
-    except Diverged as e:
-        print(f"error: diverged: {e}", file=sys.stderr)
-        return 1
-    print(f"final loss {run.history['loss'][-1]:.4g} after {run.history['wall_s'][-1]:.1f} s")
-    return 0 if args.no_evaluate else _evaluate_run(run.path, None)
-
-
-def _evaluate(args) -> int:
-    return _evaluate_run(args.run, args.solver)
-
-
-def _check_writable(*paths) -> None:
-    """Fail before any work when an output file cannot be written."""
-    from pathlib import Path
-    import os
-    for p in paths:
-        if p is not None and not os.access(Path(p).resolve().parent, os.W_OK):
-            raise OSError(f"cannot write {p}: {Path(p).resolve().parent} is not a writable folder")
-
-
-def _control(args) -> int:
-    from symoden_bench import control, tasks
-    from symoden_bench.train import load_run
-
-    _check_writable(args.video, args.plot)
-    name = args.scenario or control.SCENARIO_OF_TASK.get(args.task)
-    if name is None:
-        print(f"error: no control scenario for task {args.task!r}; scenarios: "
-              f"{', '.join(control.SCENARIOS)} (tasks {', '.join(control.SCENARIO_OF_TASK)})",
-              file=sys.stderr)
-        return 2
-    s = control.SCENARIOS[name]
-    task = tasks.get(s.task)
-    run = load_run(args.run) if args.run else None
-    if run is not None and run.config.task != s.task:
-        raise ValueError(f"scenario {name} needs a model of task {s.task}, the run is of "
-                         f"{run.config.task}")
-    if args.ghost and run is None:
-        raise ValueError("--ghost draws a learned model's prediction: give --run")
-    result = control.run_scenario(name, model=run.model if run else None, u_limit=args.u_limit,
-                                  K_d=args.K_d, damping_on=args.damping)
-    source = f"the {run.config.model} model of {run.path}" if run else "the analytic model"
-    summ = result.summary
-    print(f"{name}: controller from {source}; {s.steps} steps of {task.dt} s, "
-          f"{control.damping_text(summ)}")
-    print(f"  success: {summ['success']} (within {summ['tolerance']} of the target for "
-          f"{summ['hold_s']} s); time to target: {summ['time_to_target_s']} s")
-    print(f"  final error {summ['final_error']:.3g}, final speed {summ['final_speed']:.3g}, "
-          f"peak |u| {summ['peak_abs_u']:.3g}, effort {summ['effort']:.4g}")
-    written = control.record(result, name, run_dir=run.path if run else None, plot=args.plot,
-                             video=args.video, model=run.model if args.ghost else None,
-                             title=f"{name} ({source})")
-    if run is not None:
-        print(f"  summary: {written['path']}")
-    if args.plot:
-        print(f"  plot: {args.plot}")
-    if args.video:
-        print(f"  video: {args.video} ({len(result.q)} frames)")
-    return 0 if summ["success"] else 1
-
-
-def _control_bench(args) -> int:
-    from symoden_bench.controllers import bench
-    return bench.command(scenarios=args.scenarios, families=args.families,
-                         controllers=args.controllers, out=args.out, n=args.n, store=args.store,
-                         runs=args.runs or (), video=not args.no_video)
-
-
-def _render(args) -> int:
-    from symoden_bench import render, tasks
-    from symoden_bench.train import load_run
-
-    _check_writable(args.out)
-    task = tasks.get(args.task)
-    run = load_run(args.run) if args.run else None
-    if run is not None and run.config.task != task.name:
-        raise ValueError(f"the run is of task {run.config.task}, not {task.name}")
-    video, u, steps = render.test_trajectory(task, args.index, args.steps,
-                                             model=run.model if run else None)
-    render.write_video(args.out, video, fps=1 / task.dt)
-    print(f"{task.id} test trajectory {args.index} (u = {u.tolist()}), {steps} steps"
-          + (", learned prediction as the translucent ghost" if run is not None else "")
-          + f": {args.out} ({len(video)} frames)")
-    return 0
-
-
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
-def _run(args) -> int:
-    from symoden_bench import report, runner, sweep
-
-    if args.address and args.backend != "ray":
-        print("error: --address is the address of a Ray cluster: give --backend ray with it",
-              file=sys.stderr)
-        return 2
-    values = {f"sweep.{key}": v for key, v in (("tasks", args.tasks), ("models", args.models),
-                                                ("seeds", args.seeds)) if v}
-    if args.device:
-        values["train.device"] = args.device
-    try:
-        preset = sweep.load(args.preset, args.set or (), values)
-    except sweep.PresetError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    out = args.out or f"results/{preset.name}"
-    previous = signal.signal(signal.SIGTERM, _interrupt)      # `kill` stops a sweep as Ctrl-C
-    try:
-        summary = runner.run_sweep(preset, out, backend=args.backend, workers=args.workers,
-                                   threads=args.threads, address=args.address,
-                                   progress=not args.quiet)
-    except KeyboardInterrupt:
-        again = " ".join(shlex.quote(a) for a in ["symoden-bench", *sys.argv[1:]])
-        print(f"\ninterrupted: finished runs and checkpoints are kept in {out}; resume with: "
-              f"{again}", file=sys.stderr)
-        return 130
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-    print(f"{preset.name}: {len(summary.finished)} finished, {len(summary.skipped)} already done, "
-          f"{len(summary.diverged)} diverged, {len(summary.failed)} failed, "
-          f"{len(summary.unfinished)} unfinished, in {summary.wall_s:.0f} s")
-    if not args.no_report:
-        path = report.write(out)
-        print(f"report: {path / 'report.html'} (and report.md, results.csv, results.json)")
-    if summary.unfinished:
-        print("some runs did not finish (a worker died?): run the same command to resume",
-              file=sys.stderr)
-    return 0 if summary.complete else 1
-
-
-def _report(args) -> int:
-    from symoden_bench import report
-    path = report.write(args.results, args.out)
-    print(f"report: {path / 'report.html'} (and report.md, results.csv, results.json, figures/)")
-    return 0
-
-
-def _score(args) -> int:
-    import json
-
-    from symoden_bench import score, store, tasks
-    from symoden_bench._io import check_name
-
-    task = tasks.get(args.task)
-    check_name(args.name, "--name")
-    out = store.open_store(args.results) if args.results else None    # refused before work
-    if args.predictions:
-        m = score.score_predictions(args.predictions, task, args.n_train, args.data_seed)
-        source = str(args.predictions)
-    else:
-        m = score.score_model(score.load_field(args.field), task, args.n_train, args.data_seed)
-        source = args.field
-    score.check_finite(m, f"{args.name} ({source})")
-    print(f"{args.name} on {m['dataset']['dataset']} ({source}):")
-    print(score.describe(m))
-    if out is not None:
-        d = store.add_external(out, name=args.name, task=task.name, n_train=args.n_train,
-                               data_seed=args.data_seed, source=source, metrics=m)
-        print(f"  added to {out} as {d.name}: 'symoden-bench report {out}' shows it")
-    else:
-        print(json.dumps({k: m[k] for k in ("train", "test", "prediction")}))
-    return 0
-
-
-def _bench(args) -> int:
-    from symoden_bench import bench
-    return bench.run(args.only or bench.DEFAULT, k=args.k, save=args.save, compare=args.compare,
-                     fail_on=args.fail_on, storage=args.storage)
-
-
-def _profile(args) -> int:
-    from symoden_bench import profiling
-    p = profiling.profile_update(args.task, args.model, args.precision, repeats=args.repeats,
-                                 threads=args.threads)
-    print(p.table(top=args.top))
-    return 0
+from symoden_bench.cli import commands
 
 
 def _batch(text: str):
@@ -253,7 +15,8 @@ def _batch(text: str):
     except ValueError:
         value = 0
     if value < 1:
-        raise argparse.ArgumentTypeError(f"expected 'group', 'full' or a positive size, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected 'group', 'full' or a positive size, got {text!r}")
     return value
 
 
@@ -294,13 +57,14 @@ def _task_and_family(sp, family=None) -> None:
                         + (f" (default: {default})" if default else ""))
 
 
-def _run_args(rn) -> None:
+def run(rn) -> None:
     from symoden_bench import sweep
     rn.description = ("Expand a preset into runs (task x family x size x horizon x seed), train "
                       "and score each into its own folder of the results store, resume where an "
                       "earlier call stopped (finished runs are skipped), and write the report. "
                       "Presets: " + ", ".join(sweep.names()) + " (or a path to a .toml file).")
-    rn.add_argument("preset", metavar="PRESET", help=f"one of {', '.join(sweep.names())}, or FILE.toml")
+    rn.add_argument("preset", metavar="PRESET",
+                    help=f"one of {', '.join(sweep.names())}, or FILE.toml")
     rn.add_argument("--out", metavar="DIR", help="results store (default: results/PRESET)")
     rn.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="override a preset value, e.g. train.epochs=200 (repeatable)")
@@ -316,18 +80,18 @@ def _run_args(rn) -> None:
                                                       "cores / workers)")
     rn.add_argument("--no-report", action="store_true", help="do not write the report")
     rn.add_argument("--quiet", action="store_true", help="no progress bars")
-    rn.set_defaults(func=_run)
+    rn.set_defaults(func=commands.run)
 
 
-def _report_args(rp) -> None:
+def report(rp) -> None:
     rp.description = ("Tables beside the paper's numbers, figures, runs, provenance: report.md, "
                       "report.html (self-contained), results.csv, results.json.")
     rp.add_argument("results", metavar="RESULTS_DIR", help="a results store ('run' writes one)")
     rp.add_argument("--out", metavar="DIR", help="report folder (default: RESULTS_DIR/report)")
-    rp.set_defaults(func=_report)
+    rp.set_defaults(func=commands.report)
 
 
-def _score_args(sc) -> None:
+def score(sc) -> None:
     sc.description = ("Score a model that is not ours with the benchmark's metrics: a torch "
                       "vector field f(x, u) -> dx/dt (--field MODULE:ATTR, a module instance, a "
                       "class or a function named make that builds one), or a .npz of predicted "
@@ -342,10 +106,10 @@ def _score_args(sc) -> None:
     sc.add_argument("--n-train", type=_count(1), default=64, metavar="N")
     sc.add_argument("--data-seed", type=_count(0), default=0)
     sc.add_argument("--results", metavar="DIR", help="add the scores to this results store")
-    sc.set_defaults(func=_score)
+    sc.set_defaults(func=commands.score)
 
 
-def _data_args(d) -> None:
+def data(d) -> None:
     from symoden_bench import tasks
     d.description = ("Generate the train / test / prediction sets of each task with MuJoCo's "
                      "RK4, cache them on disk, and print their shapes and where they are cached. "
@@ -360,10 +124,10 @@ def _data_args(d) -> None:
                    help="cache folder (default: $SYMODEN_BENCH_CACHE or ~/.cache/symoden-bench)")
     d.add_argument("--refresh", action="store_true", help="regenerate even if cached")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
-    d.set_defaults(func=_data)
+    d.set_defaults(func=commands.data)
 
 
-def _train_args(t) -> None:
+def train(t) -> None:
     from symoden_bench.train import SCHEDULES, TrainConfig
 
     c = TrainConfig()
@@ -404,19 +168,19 @@ def _train_args(t) -> None:
                    help="replace the run in --out when it is of another config, or finished")
     t.add_argument("--no-evaluate", action="store_true", help="skip the evaluation")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
-    t.set_defaults(func=_train)
+    t.set_defaults(func=commands.train)
 
 
-def _evaluate_args(e) -> None:
+def evaluate(e) -> None:
     e.description = ("Train / test / prediction errors per trajectory (mean, std), energy along "
                      "predictions, unseen initial conditions and controls, learned M^-1, V, g "
                      "against the truth.")
     e.add_argument("run", metavar="RUN_DIR", help="a folder written by 'symoden-bench train'")
     e.add_argument("--solver", help="ODE method for the rollouts (default: the run's)")
-    e.set_defaults(func=_evaluate)
+    e.set_defaults(func=commands.evaluate)
 
 
-def _control_args(c) -> None:
+def control(c) -> None:
     from symoden_bench import control
     c.description = ("Synthesise the energy-shaping controller of a scenario from the analytic "
                      "model, or from a trained SymODEN (--run), and run it in closed loop on the "
@@ -439,10 +203,10 @@ def _control_args(c) -> None:
     c.add_argument("--ghost", action="store_true",
                    help="in the video, the learned model's open-loop prediction as a ghost")
     c.add_argument("--plot", metavar="FILE", help="write the states and controls (.png)")
-    c.set_defaults(func=_control)
+    c.set_defaults(func=commands.control)
 
 
-def _control_bench_args(c) -> None:
+def control_bench(c) -> None:
     from symoden_bench.controllers import bench
     c.description = ("Every family's learned model drives the true MuJoCo system through each "
                      "controller that can use it (energy swing-up + LQR catch, MPPI, energy "
@@ -463,10 +227,10 @@ def _control_bench_args(c) -> None:
                    help="run folders whose models replace the store's of their (task, family)")
     c.add_argument("--no-video", action="store_true", help="no video grid")
     c.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    c.set_defaults(func=_control_bench)
+    c.set_defaults(func=commands.control_bench)
 
 
-def _bench_args(b) -> None:
+def bench(b) -> None:
     from symoden_bench import bench
     b.description = ("Run the pytest-benchmark files of tests/benchmarks/: training updates of "
                      "the fast path against the reference method (the paper's public code's "
@@ -485,10 +249,10 @@ def _bench_args(b) -> None:
                    help="with --compare, fail on a regression, e.g. mean:10%%")
     b.add_argument("--storage", metavar="DIR", help="where saved runs live (default: "
                                                     "docs/benchmarks of the checkout)")
-    b.set_defaults(func=_bench)
+    b.set_defaults(func=commands.bench)
 
 
-def _profile_args(pr) -> None:
+def profile(pr) -> None:
     pr.description = ("Time every operation of one training update at the paper's settings (one "
                       "control group's windows, a fresh model), grouped by kind: wide and thin "
                       "matrix products (with their achieved GFLOP/s), large and small other "
@@ -501,10 +265,10 @@ def _profile_args(pr) -> None:
     pr.add_argument("--threads", type=_count(1), help="torch threads (default: torch's)")
     pr.add_argument("--top", type=_count(0), default=12,
                     help="operations listed by time (default: 12)")
-    pr.set_defaults(func=_profile)
+    pr.set_defaults(func=commands.profile)
 
 
-def _render_args(r) -> None:
+def render(r) -> None:
     from symoden_bench import tasks
     r.description = ("Render a test trajectory of a task from MuJoCo off-screen, optionally with "
                      "a trained model's open-loop prediction as a translucent ghost.")
@@ -513,62 +277,7 @@ def _render_args(r) -> None:
     r.add_argument("--index", type=int, default=0, help="test trajectory (default: 0)")
     r.add_argument("--steps", type=_count(1), help="steps of dt (default: the prediction length)")
     r.add_argument("--out", required=True, metavar="FILE", help="video file (.mp4 or .gif)")
-    r.set_defaults(func=_render)
+    r.set_defaults(func=commands.render)
 
 
 # command -> (its line in --help, what adds its arguments): a command's arguments, and what
-# they import (torch, MuJoCo), are built only when that command runs
-_COMMANDS = {
-    "run": ("run a benchmark preset (sweep of trainings), then write its report", _run_args),
-    "report": ("write the report of a results store", _report_args),
-    "score": ("score your own model or predictions on a task's frozen dataset", _score_args),
-    "data": ("generate (or read from the cache) the datasets of the paper's tasks", _data_args),
-    "train": ("train one model family on one task, then evaluate it", _train_args),
-    "evaluate": ("score a trained run; writes RUN_DIR/metrics.json", _evaluate_args),
-    "control": ("energy-shaping control of a paper scenario in MuJoCo (+ plot, video)",
-                _control_args),
-    "control-bench": ("closed-loop control benchmark of every family's model (results.json, "
-                      "report)", _control_bench_args),
-    "bench": ("speed benchmarks (pytest-benchmark), printed as a readable table", _bench_args),
-    "profile": ("where one training update's time goes, by kind of operation", _profile_args),
-    "render": ("video of a ground-truth test trajectory (+ a model's ghost)", _render_args),
-}
-
-
-def _parser(command: str | None = "*") -> argparse.ArgumentParser:
-    """The command line, with the arguments of ``command`` (``"*"``: of every command; None:
-    of none, for ``--help``)."""
-    from symoden_bench import __version__
-    p = argparse.ArgumentParser(
-        prog="symoden-bench",
-        description="Benchmark for learning controlled Hamiltonian dynamics (SymODEN, ICLR 2020) "
-                    "on exact MuJoCo ground truth.")
-    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    for name, (line, add_arguments) in _COMMANDS.items():
-        sp = sub.add_parser(name, help=line)
-        if command in ("*", name):
-            add_arguments(sp)
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    parser = _parser(next((a for a in argv if not a.startswith("-")), None))
-    args = parser.parse_args(argv)
-    if args.command is None:
-        parser.print_help()
-        return 0
-    try:
-        return args.func(args)
-    except (ValueError, RuntimeError, OSError, ArithmeticError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-    except MemoryError as e:
-        print(f"error: out of memory{': ' + str(e) if str(e) else ''} (ask for less: fewer "
-              f"initial conditions, steps or runs at once)", file=sys.stderr)
-        return 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,245 @@
+"""The commands of ``symoden-bench``: each takes the parsed arguments, calls the package and
+prints; returns the exit status."""
+
+from __future__ import annotations
+
+import shlex
+import signal
+import sys
+import time
+
+
+def data(args) -> int:
+    from symoden_bench import data, tasks
+
+    names = args.task or list(tasks.names())
+    try:
+        chosen = [tasks.get(n) for n in names]
+    except KeyError as e:
+        print(f"error: {e.args[0]}", file=sys.stderr)
+        return 2
+    paths = [data.cache_path(task, args.n_train, args.seed, args.cache_dir)    # checked: sizes
+             for task in chosen]
+    print(f"datasets: {len(chosen)} tasks, {args.n_train} training initial conditions, "
+          f"seed {args.seed}, cache {args.cache_dir or data.default_cache_dir()}")
+    for task, path in zip(chosen, paths):
+        cached = path.exists() and not args.refresh
+        t0 = time.perf_counter()
+        ds = data.load(task, args.n_train, args.seed, args.cache_dir, refresh=args.refresh,
+                       progress=not args.quiet)
+        how = "read from cache" if cached else "generated"
+        print(f"\n{ds.summary()}\n  {how} in {time.perf_counter() - t0:.2f} s")
+    print(f"\n{len(chosen)} datasets ready in {args.cache_dir or data.default_cache_dir()}")
+    return 0
+
+
+def _evaluate_run(path, solver) -> int:
+    from symoden_bench import score
+
+    m = score.score_run(path, solver)
+    print(score.describe(m))
+    print(f"  written to {path}/metrics.json and {path}/evaluation.png")
+    return 0
+
+
+def train(args) -> int:
+    import dataclasses
+
+    from symoden_bench.train import Diverged, TrainConfig, claim_run_folder, train
+
+    fields = {f.name for f in dataclasses.fields(TrainConfig)} & set(vars(args))
+    config = TrainConfig(**{k: getattr(args, k) for k in fields},
+                         dtype="float64" if args.float64 else args.precision)
+    try:
+        c = config.resolved()
+    except KeyError as e:
+        print(f"error: {e.args[0]}", file=sys.stderr)
+        return 2
+    out = args.out or f"runs/{c.task}-{c.model}-n{c.n_train}-s{c.seed}"
+    finished = claim_run_folder(out, c, resume=args.resume, force=args.force)
+    if finished:
+        print(finished)
+        return 0
+    print(f"training {c.model} on {c.task}: {c.epochs} epochs = {c.updates} Adam updates "
+          f"(batch: {c.batch}), lr {c.lr:g}, weight decay {c.weight_decay:g}, tau {c.tau}, "
+          f"{c.solver}, {c.dtype}{', compiled' if c.compile else ''}, {c.device}; "
+          f"run folder {out}")
+    try:
+        run = train(c, out, progress=not args.quiet, resume=args.resume)
+    except Diverged as e:
+        print(f"error: diverged: {e}", file=sys.stderr)
+        return 1
+    print(f"final loss {run.history['loss'][-1]:.4g} after {run.history['wall_s'][-1]:.1f} s")
+    return 0 if args.no_evaluate else _evaluate_run(run.path, None)
+
+
+def evaluate(args) -> int:
+    return _evaluate_run(args.run, args.solver)
+
+
+def _check_writable(*paths) -> None:
+    """Fail before any work when an output file cannot be written."""
+    from pathlib import Path
+    import os
+    for p in paths:
+        if p is not None and not os.access(Path(p).resolve().parent, os.W_OK):
+            raise OSError(f"cannot write {p}: {Path(p).resolve().parent} is not a writable folder")
+
+
+def control(args) -> int:
+    from symoden_bench import control, tasks
+    from symoden_bench.train import load_run
+
+    _check_writable(args.video, args.plot)
+    name = args.scenario or control.SCENARIO_OF_TASK.get(args.task)
+    if name is None:
+        print(f"error: no control scenario for task {args.task!r}; scenarios: "
+              f"{', '.join(control.SCENARIOS)} (tasks {', '.join(control.SCENARIO_OF_TASK)})",
+              file=sys.stderr)
+        return 2
+    s = control.SCENARIOS[name]
+    task = tasks.get(s.task)
+    run = load_run(args.run) if args.run else None
+    if run is not None and run.config.task != s.task:
+        raise ValueError(f"scenario {name} needs a model of task {s.task}, the run is of "
+                         f"{run.config.task}")
+    if args.ghost and run is None:
+        raise ValueError("--ghost draws a learned model's prediction: give --run")
+    result = control.run_scenario(name, model=run.model if run else None, u_limit=args.u_limit,
+                                  K_d=args.K_d, damping_on=args.damping)
+    source = f"the {run.config.model} model of {run.path}" if run else "the analytic model"
+    summ = result.summary
+    print(f"{name}: controller from {source}; {s.steps} steps of {task.dt} s, "
+          f"{control.damping_text(summ)}")
+    print(f"  success: {summ['success']} (within {summ['tolerance']} of the target for "
+          f"{summ['hold_s']} s); time to target: {summ['time_to_target_s']} s")
+    print(f"  final error {summ['final_error']:.3g}, final speed {summ['final_speed']:.3g}, "
+          f"peak |u| {summ['peak_abs_u']:.3g}, effort {summ['effort']:.4g}")
+    written = control.record(result, name, run_dir=run.path if run else None, plot=args.plot,
+                             video=args.video, model=run.model if args.ghost else None,
+                             title=f"{name} ({source})")
+    if run is not None:
+        print(f"  summary: {written['path']}")
+    if args.plot:
+        print(f"  plot: {args.plot}")
+    if args.video:
+        print(f"  video: {args.video} ({len(result.q)} frames)")
+    return 0 if summ["success"] else 1
+
+
+def control_bench(args) -> int:
+    from symoden_bench.controllers import bench
+    return bench.command(scenarios=args.scenarios, families=args.families,
+                         controllers=args.controllers, out=args.out, n=args.n, store=args.store,
+                         runs=args.runs or (), video=not args.no_video)
+
+
+def render(args) -> int:
+    from symoden_bench import render, tasks
+    from symoden_bench.train import load_run
+
+    _check_writable(args.out)
+    task = tasks.get(args.task)
+    run = load_run(args.run) if args.run else None
+    if run is not None and run.config.task != task.name:
+        raise ValueError(f"the run is of task {run.config.task}, not {task.name}")
+    video, u, steps = render.test_trajectory(task, args.index, args.steps,
+                                             model=run.model if run else None)
+    render.write_video(args.out, video, fps=1 / task.dt)
+    print(f"{task.id} test trajectory {args.index} (u = {u.tolist()}), {steps} steps"
+          + (", learned prediction as the translucent ghost" if run is not None else "")
+          + f": {args.out} ({len(video)} frames)")
+    return 0
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def run(args) -> int:
+    from symoden_bench import report, runner, sweep
+
+    if args.address and args.backend != "ray":
+        print("error: --address is the address of a Ray cluster: give --backend ray with it",
+              file=sys.stderr)
+        return 2
+    values = {f"sweep.{key}": v for key, v in (("tasks", args.tasks), ("models", args.models),
+                                                ("seeds", args.seeds)) if v}
+    if args.device:
+        values["train.device"] = args.device
+    try:
+        preset = sweep.load(args.preset, args.set or (), values)
+    except sweep.PresetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = args.out or f"results/{preset.name}"
+    previous = signal.signal(signal.SIGTERM, _interrupt)      # `kill` stops a sweep as Ctrl-C
+    try:
+        summary = runner.run_sweep(preset, out, backend=args.backend, workers=args.workers,
+                                   threads=args.threads, address=args.address,
+                                   progress=not args.quiet)
+    except KeyboardInterrupt:
+        again = " ".join(shlex.quote(a) for a in ["symoden-bench", *sys.argv[1:]])
+        print(f"\ninterrupted: finished runs and checkpoints are kept in {out}; resume with: "
+              f"{again}", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    print(f"{preset.name}: {len(summary.finished)} finished, {len(summary.skipped)} already done, "
+          f"{len(summary.diverged)} diverged, {len(summary.failed)} failed, "
+          f"{len(summary.unfinished)} unfinished, in {summary.wall_s:.0f} s")
+    if not args.no_report:
+        path = report.write(out)
+        print(f"report: {path / 'report.html'} (and report.md, results.csv, results.json)")
+    if summary.unfinished:
+        print("some runs did not finish (a worker died?): run the same command to resume",
+              file=sys.stderr)
+    return 0 if summary.complete else 1
+
+
+def report(args) -> int:
+    from symoden_bench import report
+    path = report.write(args.results, args.out)
+    print(f"report: {path / 'report.html'} (and report.md, results.csv, results.json, figures/)")
+    return 0
+
+
+def score(args) -> int:
+    import json
+
+    from symoden_bench import score, store, tasks
+    from symoden_bench._io import check_name
+
+    task = tasks.get(args.task)
+    check_name(args.name, "--name")
+    out = store.open_store(args.results) if args.results else None    # refused before work
+    if args.predictions:
+        m = score.score_predictions(args.predictions, task, args.n_train, args.data_seed)
+        source = str(args.predictions)
+    else:
+        m = score.score_model(score.load_field(args.field), task, args.n_train, args.data_seed)
+        source = args.field
+    score.check_finite(m, f"{args.name} ({source})")
+    print(f"{args.name} on {m['dataset']['dataset']} ({source}):")
+    print(score.describe(m))
+    if out is not None:
+        d = store.add_external(out, name=args.name, task=task.name, n_train=args.n_train,
+                               data_seed=args.data_seed, source=source, metrics=m)
+        print(f"  added to {out} as {d.name}: 'symoden-bench report {out}' shows it")
+    else:
+        print(json.dumps({k: m[k] for k in ("train", "test", "prediction")}))
+    return 0
+
+
+def bench(args) -> int:
+    from symoden_bench import bench
+    return bench.run(args.only or bench.DEFAULT, k=args.k, save=args.save, compare=args.compare,
+                     fail_on=args.fail_on, storage=args.storage)
+
+
+def profile(args) -> int:
+    from symoden_bench import profiling
+    p = profiling.profile_update(args.task, args.model, args.precision, repeats=args.repeats,
+                                 threads=args.threads)
+    print(p.table(top=args.top))
+    return 0
