@@ -29,9 +29,9 @@ from pathlib import Path
 
 from symoden_bench._io import write_json
 from symoden_bench.provenance import cores
-from symoden_bench.store import (TERMINAL, StoreError, add_sweep, open_store, refuse_mixing,
-                                 run_problem, run_state, set_aside, write_result, write_status)
-from symoden_bench.store import json_problem as _json_problem     # for control_runs
+from symoden_bench.store import (TERMINAL, StoreError, add_sweep, control_json, json_problem,
+                                 open_store, refuse_mixing, run_problem, run_state, set_aside,
+                                 write_result, write_status)
 from symoden_bench.sweep import Preset, RunSpec
 
 
@@ -270,8 +270,8 @@ def control_runs(specs: list[RunSpec], out: Path, *, video: bool = True,
             continue
         if (run_state(d) or {}).get("status") != "finished":
             continue
-        done = d / f"control-{name}.json"
-        if done.exists() and (problem := _json_problem(done, ("success",))):
+        done = control_json(d, name)
+        if done.exists() and (problem := json_problem(done, ("success",))):
             print(f"  damaged: {s.id}: {problem}: its control is redone", file=sys.stderr)
             done.unlink()
         if not done.exists():

@@ -31,7 +31,7 @@ import torch
 from symoden_bench import data, models, tasks
 from symoden_bench.models.layers import set_compute_dtype
 from symoden_bench.solvers import FIXED_STEP, odeint
-from symoden_bench._io import atomic_path, write_json  # noqa: F401  (callers import it here)
+from symoden_bench._io import atomic_path, write_json
 from symoden_bench.store import is_run_file, training_status, write_status
 
 # the weights' dtype; "bfloat16" is mixed precision: float32 weights, activations, optimizer and

@@ -14,7 +14,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from symoden_bench import models, tasks
+from symoden_bench import models, store, tasks
 from symoden_bench.cli import main
 from symoden_bench.controllers import ModelLacks, TaskMismatch, bench, bench_report
 from symoden_bench.train import TrainConfig
@@ -36,6 +36,7 @@ def _fake_run(root: Path, family: str, model, seed: int = 0) -> Path:
         shutil.copy(model, d / "model.pt")
     else:
         models.save(model, d / "model.pt")
+    store.write_result(d, {"id": d.name, "status": "finished"})    # a finished run of a store
     return d
 
 

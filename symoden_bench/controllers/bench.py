@@ -156,28 +156,29 @@ class ModelRun:
 
 
 def find_models(store=REFERENCE_STORE, runs=()) -> dict:
-    """(task, family) -> ModelRun: the finished seed-0 runs of ``store`` (its ``runs/*``), then
-    the run folders ``runs`` (not reference models; they replace the store's of the same cell)."""
+    """(task, family) -> ModelRun: the finished seed-0 runs of the results store ``store`` (as
+    `symoden_bench.store.read_run` reads them: a damaged or mismatched run is passed over), then
+    the training run folders ``runs`` (not reference models; they replace the store's of the
+    same cell)."""
+    from symoden_bench import store as _store
     found = {}
 
-    def add(d: Path, reference: bool) -> None:
-        try:
-            cfg = json.loads((d / "config.json").read_text())["config"]
-            status = json.loads((d / "status.json").read_text()).get("status")
-        except (OSError, ValueError, KeyError):
-            return
-        if status == "finished" and (d / "model.pt").exists() and (not reference or
-                                                                   cfg.get("seed") == 0):
+    def add(d: Path, cfg: dict, finished: bool, reference: bool) -> None:
+        cfg = cfg.get("config") or {}
+        if finished and (d / "model.pt").exists() and "task" in cfg and (
+                not reference or cfg.get("seed") == 0):
             found[(cfg["task"], cfg["model"])] = ModelRun(d, cfg["model"], cfg["task"], reference)
 
     if store is not None and (Path(store) / "runs").is_dir():
-        for d in sorted((Path(store) / "runs").iterdir()):
-            add(d, True)
+        for d in _store.run_dirs(store):
+            rec = _store.read_run(d)
+            add(d, rec.config, rec.status == "finished", True)
     for d in runs:
         d = Path(d)
         if not (d / "config.json").exists():
             raise BenchError(f"{d} is not a training run folder (no config.json)")
-        add(d, False)
+        add(d, _store.read_json(d / "config.json") or {},
+            _store.training_status(d) == "finished", False)
     return found
 
 
@@ -380,7 +381,7 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
     and refused cells with why), and the report (`symoden_bench.controllers.bench_report`).
     Returns the rows."""
     from symoden_bench.controllers import bench_report
-    from symoden_bench.train import write_json
+    from symoden_bench._io import write_json
 
     out = Path(out)
     todo, skipped = plan(scenarios, families, controllers, store, runs)
@@ -443,7 +444,7 @@ def merge(sources, out, drop=()) -> list[dict]:
     import shutil
 
     from symoden_bench.controllers import bench_report
-    from symoden_bench.train import write_json
+    from symoden_bench._io import write_json
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
