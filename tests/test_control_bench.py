@@ -98,14 +98,14 @@ def test_video_grid_has_one_tile_per_attempt(tmp_path):
 
 
 def test_command_line_writes_results_and_report(tmp_path, capsys):
-    store = tmp_path / "store"
-    _fake_run(store, "symoden", CHECKPOINT)
-    _fake_run(store, "naive", models.build("naive", tasks.get("pendulum-embed"), hidden=(8,)))
-    _fake_run(store, "geometric", CHECKPOINT, seed=1)           # not seed 0: not a reference
+    results = tmp_path / "store"
+    _fake_run(results, "symoden", CHECKPOINT)
+    _fake_run(results, "naive", models.build("naive", tasks.get("pendulum-embed"), hidden=(8,)))
+    _fake_run(results, "geometric", CHECKPOINT, seed=1)         # not seed 0: not a reference
     out = tmp_path / "out"
     rc = main(["control-bench", "--scenarios", "pendulum-swingup-u2", "--families", "truth",
                "symoden,naive,geometric", "--controllers", "swingup-lqr", "--n", "2",
-               "--store", str(store), "--no-video", "--out", str(out)])
+               "--store", str(results), "--no-video", "--out", str(out)])
     assert rc == 0
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert list(json.loads((out / "results.json").read_text())) == ["rows"]
@@ -123,7 +123,7 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
     # a second run apart, merged into one folder: rows together, one report
     other = tmp_path / "other"
     assert main(["control-bench", "--scenarios", "pendulum-swingup-u2", "--families", "naive",
-                 "--controllers", "mppi", "--n", "2", "--store", str(store), "--no-video",
+                 "--controllers", "mppi", "--n", "2", "--store", str(results), "--no-video",
                  "--out", str(other)]) == 0
     merged = bench.merge([out, other], tmp_path / "merged")
     assert [(r["family"], r["controller"]) for r in merged] == [       # in the table's order
