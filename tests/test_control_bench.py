@@ -89,7 +89,7 @@ def test_refused_before_any_step_with_one_line():
 
 def test_video_grid_has_one_tile_per_attempt(tmp_path):
     cells = [bench.run_cell(SHORT, "truth", c, n=1) for c in ("swingup-lqr", "mppi")]
-    path = bench_report.grid_video(cells, tmp_path / "grid.mp4")
+    path = bench_report.grid_video([c.trace() for c in cells], tmp_path / "grid.mp4")
     frames = iio.imread(path, index=None)
     w, h = bench_report.TILE
     assert frames.shape[:3] == (21, h, 2 * w)
@@ -133,10 +133,45 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
         "naive", "geometric"}
     assert "| pendulum-swingup-u2 | naive | mppi | " in (
         tmp_path / "merged" / "report.md").read_text()
-    # the scenario's figure from each source, under its own name; a dropped cell leaves no row
+    # one figure of the scenario, drawn anew from the sources' traces with every cell
     report = (tmp_path / "merged" / "report.md").read_text()
-    assert "(path-pendulum-swingup-u2.png)" in report
-    assert "(path-pendulum-swingup-u2-1.png)" in report
+    assert "(path-pendulum-swingup-u2.png)" in report and "-1.png" not in report
+    assert [t.key for t in bench.load_traces(tmp_path / "merged" / bench.TRACES)] == [
+        (r["scenario"], r["family"], r["controller"]) for r in merged]
+    # a dropped cell leaves no row; a cell in two sources is kept once, the last one's
     kept = bench.merge([out, other], tmp_path / "kept", drop=[(1, "pendulum-swingup-u2", "naive",
                                                                 "mppi")])
     assert [r["family"] for r in kept] == ["truth", "symoden"]
+    assert len(bench.merge([out, other, other], tmp_path / "twice")) == 3
+    # a folder without traces (written before they were kept): every source's figure of the
+    # scenario is kept under its own name, through a second merge too
+    (other / bench.TRACES).unlink()
+    first = tmp_path / "first"
+    bench.merge([out, other], first)
+    third = tmp_path / "third"
+    shutil.copytree(out, third)
+    bench.merge([first, third], first)                  # into one of its sources
+    figures = json.loads((first / "cells.json").read_text())["figures"]["pendulum-swingup-u2"]
+    assert figures == ["path-pendulum-swingup-u2.png", "path-pendulum-swingup-u2-1.png",
+                       "path-pendulum-swingup-u2-2.png"]
+    assert all((first / f).stat().st_size > 0 for f in figures)
+    assert sorted(f.name for f in first.glob("path-*.png")) == sorted(figures)
+
+
+def test_traces_round_trip_and_a_damaged_file_is_one_line(tmp_path):
+    cell = bench.run_cell(SHORT, "truth", "swingup-lqr", n=2,
+                          support=bench.TrainingSupport("pendulum-embed"))
+    t = cell.trace()
+    assert t.x.shape == (21, 3) and t.err.shape == t.distance.shape == (20,)
+    path = bench.save_traces(tmp_path / bench.TRACES, [t, dataclasses.replace(
+        t, family="symoden", distance=None, support_radius=None)])
+    back = bench.load_traces(path)
+    assert [b.family for b in back] == ["truth", "symoden"] and back[1].distance is None
+    for f in ("x", "err", "distance"):
+        np.testing.assert_array_equal(getattr(back[0], f), getattr(t, f))
+    assert (back[0].dt, back[0].success, back[0].support_radius) == (t.dt, t.success,
+                                                                    t.support_radius)
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(bench.BenchError, match="not a file of control-benchmark traces") as e:
+        bench.load_traces(path)
+    assert "\n" not in str(e.value)

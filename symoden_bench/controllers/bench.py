@@ -28,7 +28,8 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+import zipfile
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -275,6 +276,71 @@ class Cell:
     extra: dict
     scenario: Scenario
 
+    def trace(self) -> "Trace":
+        """Initial state 0 of this cell: what its figure and video tile show."""
+        distance = self.path.get("distance")
+        return Trace(self.scenario.name, self.scenario.domain, self.row["family"],
+                     self.row["controller"], self.extra["dt"], self.episodes.x[0],
+                     bool(self.episodes.success[0]), self.path["err"][0],
+                     None if distance is None else distance[0], self.extra.get("support_radius"))
+
+
+@dataclass
+class Trace:
+    """Initial state 0 of a cell of a scenario on an environment of ``domain``, as its figure and
+    video tile show it: the recorded observations x (T + 1, obs_dim) at dt (s), whether it
+    succeeded, the model's one-step path error err (T,) and the path's distance (T,) to the
+    training data, whose edge is at support_radius (both None without a support).
+    `save_traces` and `load_traces` keep them beside results.json (TRACES), so that `merge`
+    draws one figure and one video per scenario."""
+
+    scenario: str
+    domain: str
+    family: str
+    controller: str
+    dt: float
+    x: np.ndarray
+    success: bool
+    err: np.ndarray
+    distance: np.ndarray | None = None
+    support_radius: float | None = None
+
+    @property
+    def key(self) -> tuple:
+        return self.scenario, self.family, self.controller
+
+
+TRACES = "traces.npz"
+"""The file of a benchmark folder that holds its cells' traces."""
+_TRACE_ARRAYS = ("x", "err", "distance")
+
+
+def save_traces(path, traces) -> Path:
+    """Write ``traces`` (a list of Trace) to the npz file ``path``, atomically."""
+    from symoden_bench._io import atomic_path
+    arrays = {}
+    for i, t in enumerate(traces):
+        arrays[f"{i}.meta"] = np.array(json.dumps({f.name: getattr(t, f.name) for f in fields(t)
+                                                   if f.name not in _TRACE_ARRAYS}))
+        arrays.update({f"{i}.{k}": getattr(t, k) for k in _TRACE_ARRAYS
+                       if getattr(t, k) is not None})
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **arrays)
+    return Path(path)
+
+
+def load_traces(path) -> list[Trace]:
+    """The traces `save_traces` wrote to ``path``; BenchError (one line) for a file that is not
+    such an npz."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            n = len([k for k in z.files if k.endswith(".meta")])
+            return [Trace(**json.loads(str(z[f"{i}.meta"])),
+                          **{k: z[f"{i}.{k}"] for k in _TRACE_ARRAYS if f"{i}.{k}" in z.files})
+                    for i in range(n)]
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as e:
+        raise BenchError(f"{path}: not a file of control-benchmark traces ({e})") from None
+
 
 def run_cell(scenario: Scenario | str, family: str, controller_name: str, model=None, *,
              n: int = N_DEFAULT, model_run: str | None = None,
@@ -427,69 +493,96 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
         "mpc_sizes": _mpc_sizes(), "mpc_dtype": str(MPC_DTYPE).removeprefix("torch."),
         "cells": [{**{k: c.row[k] for k in ("scenario", "family", "controller")}, **c.extra}
                   for c in cells],
-        "not_run": skipped,
-        "videos": bench_report.assets(out, cells, video=video)}
+        "not_run": skipped}
+    traces = [c.trace() for c in cells]
+    save_traces(out / TRACES, traces)
+    details["figures"], details["videos"] = bench_report.assets(out, traces, video=video)
     write_json(out / "results.json", results)
     write_json(out / "cells.json", details)
     bench_report.page(out, results, details)
     return rows
 
 
-def merge(sources, out, drop=()) -> list[dict]:
+def merge(sources, out, drop=(), video: bool = True) -> list[dict]:
     """One benchmark folder ``out`` from the folders ``sources`` that `run` wrote (with the same
-    n), e.g. the scenarios run apart: rows, cells, figures and videos together (a scenario in
-    several sources keeps each one's figure and video), a cell run in one source no longer
-    listed as not run in another. ``drop``: (source index, scenario, family, controller) cells
-    left out (a video already rendered still shows them). Returns the rows."""
+    n and success rule), e.g. scenarios or families run apart: rows, cells and traces together
+    (a cell in several sources: the last one's), a cell run in one source no longer listed as
+    not run in another, and per scenario one path figure and (with ``video``) one video of all
+    its cells, drawn anew from the traces. A scenario with a cell from a folder without traces
+    (written before they were kept) keeps instead every source's figures and videos of it, each
+    under its own name. ``drop``: (source index, scenario, family, controller) cells left out.
+    ``out`` may be one of the sources. Returns the rows."""
     import shutil
+    import tempfile
 
     from symoden_bench.controllers import bench_report
     from symoden_bench._io import write_json
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if all(Path(src).resolve() != out.resolve() for src in sources):
-        for f in [*out.glob("path-*.png"), *out.glob("video-*.mp4")]:   # an earlier merge's
-            f.unlink()
     drop = {tuple(d) for d in drop}
-    rows, details = [], None
+    cells, details, not_run, copies = {}, None, [], {}
     for i, src in enumerate(map(Path, sources)):
         r = json.loads((src / "results.json").read_text())
         d = json.loads((src / "cells.json").read_text())
         if details is None:
-            details = {**d, "cells": [], "not_run": [], "scenarios": {}, "videos": {},
-                       "figures": {}}
+            details = {**d, "scenarios": {}}
         elif d["n"] != details["n"] or d["success_rule"] != details["success_rule"]:
             raise BenchError(f"{src} was run with another n or success rule than {sources[0]}")
         for k, v in d.items():                  # keys a folder written earlier lacks
             details.setdefault(k, v)
+        traces = {t.key: t for t in load_traces(src / TRACES)} if (src / TRACES).exists() \
+            else {}
         for row, cell in zip(r["rows"], d["cells"]):
-            if (i, row["scenario"], row["family"], row["controller"]) not in drop:
-                rows.append(row)
-                details["cells"].append(cell)
-        details["not_run"] += d["not_run"]
+            key = (row["scenario"], row["family"], row["controller"])
+            if (i, *key) not in drop:
+                cells[key] = (row, cell, traces.get(key))
+        not_run += d["not_run"]
         details["scenarios"].update(d["scenarios"])
         for name in d["scenarios"]:
-            for kind, f in (("figures", src / f"path-{name}.png"),
-                            ("videos", src / f"video-{name}.mp4")):
-                if not f.exists():
-                    continue
-                dest = f.name if f.name not in _listed(details) else f"{f.stem}-{i}{f.suffix}"
-                if src.resolve() != out.resolve():
-                    shutil.copy2(f, out / dest)
-                details[kind].setdefault(name, [])
-                details[kind][name] = _as_list(details[kind][name]) + [dest]
+            for kind in ("figures", "videos"):
+                default = f"{'path' if kind == 'figures' else 'video'}-{name}."
+                listed = d.get(kind, {}).get(name, [default + ("png" if kind == "figures"
+                                                                else "mp4")])
+                copies.setdefault(name, []).extend(
+                    (kind, src / f) for f in _as_list(listed) if (src / f).is_file())
     order = {k: i for i, k in enumerate([*SCENARIOS, *FAMILIES, *CONTROLLERS])}
-    pairs = sorted(zip(rows, details["cells"]), key=lambda rc: tuple(
-        order.get(rc[0][k], len(order)) for k in ("scenario", "family", "controller")))
-    rows, details["cells"] = [r for r, _ in pairs], [c for _, c in pairs]
-    done = {(r["scenario"], r["family"], r["controller"]) for r in rows}
-    not_run = {}                                # one entry a cell, a refusal over a missing model
-    for c in details["not_run"]:
+    keys = sorted(cells, key=lambda key: tuple(order.get(k, len(order)) for k in key))
+    rows = [cells[k][0] for k in keys]
+    details["cells"] = [cells[k][1] for k in keys]
+    kept = {}                                   # one entry a cell, a refusal over a missing model
+    for c in not_run:
         key = (c["scenario"], c["family"], c["controller"])
-        if key not in done and (key not in not_run or c["why"] == "refused"):
-            not_run[key] = c
-    details["not_run"] = list(not_run.values())
+        if key not in cells and (key not in kept or c["why"] == "refused"):
+            kept[key] = c
+    details["not_run"] = list(kept.values())
+    with tempfile.TemporaryDirectory() as tmp:  # the sources' files, before out is rewritten
+        staged = {}
+        for name, files in copies.items():
+            for j, (kind, f) in enumerate(files):
+                copy = Path(tmp) / f"{j}-{name}-{f.name}"
+                shutil.copy2(f, copy)
+                staged.setdefault(name, []).append((kind, f.name, copy))
+        out.mkdir(parents=True, exist_ok=True)
+        for f in [*out.glob("path-*.png"), *out.glob("video-*.mp4")]:
+            f.unlink()
+        traces = [cells[k][2] for k in keys]
+        drawn = [n for n in dict.fromkeys(k[0] for k in keys)
+                 if all(cells[k][2] is not None for k in keys if k[0] == n)]
+        details["figures"], details["videos"] = bench_report.assets(
+            out, [t for t in traces if t is not None and t.scenario in drawn], video=video)
+        save_traces(out / TRACES, [t for t in traces if t is not None])
+        for name in [n for n in details["scenarios"] if n not in drawn]:
+            for kind, fname, f in staged.get(name, []):
+                taken = {g for v in (*details["figures"].values(), *details["videos"].values())
+                         for g in v}
+                dest, k = fname, 0
+                while dest in taken:
+                    k += 1
+                    dest = f"{Path(fname).stem}-{k}{Path(fname).suffix}"
+                shutil.copy2(f, out / dest)
+                details[kind].setdefault(name, []).append(dest)
+    details["scenarios"] = {n: sc for n, sc in details["scenarios"].items()
+                            if any(k[0] == n for k in keys)}
     write_json(out / "results.json", {"rows": rows})
     write_json(out / "cells.json", details)
     bench_report.page(out, {"rows": rows}, details)
@@ -498,11 +591,6 @@ def merge(sources, out, drop=()) -> list[dict]:
 
 def _as_list(v) -> list:
     return [v] if isinstance(v, str) else list(v)
-
-
-def _listed(details) -> set:
-    return {f for kind in ("figures", "videos") for v in details[kind].values()
-            for f in _as_list(v)}
 
 
 def _damping(law: dict, mr: ModelRun | None) -> dict:

@@ -46,22 +46,23 @@ def table(rows, extras) -> str:
     return "\n".join(lines)
 
 
-def assets(out, cells, video: bool = True) -> dict:
-    """Per scenario of ``cells``: its path figure and (with ``video``) its video grid in
-    ``out``; returns scenario -> the video's file name, or why there is none."""
+def assets(out, traces, video: bool = True) -> tuple[dict, dict]:
+    """Per scenario of ``traces`` (`bench.Trace`, one per cell): its path figure and (with
+    ``video``) its video grid in ``out``; returns (scenario -> [the figure's file name],
+    scenario -> [the video's file name] or [why there is none])."""
     from symoden_bench._gl import RenderError
 
-    notes = {}
-    for name in dict.fromkeys(c.row["scenario"] for c in cells):
-        group = [c for c in cells if c.row["scenario"] == name]
-        path_figure(group, Path(out) / f"path-{name}.png", name)
-        notes[name] = "not rendered (--no-video)"
+    figures, videos = {}, {}
+    for name in dict.fromkeys(t.scenario for t in traces):
+        group = [t for t in traces if t.scenario == name]
+        figures[name] = [path_figure(group, Path(out) / f"path-{name}.png", name).name]
+        videos[name] = ["not rendered (--no-video)"]
         if video:
             try:
-                notes[name] = grid_video(group, Path(out) / f"video-{name}.mp4").name
+                videos[name] = [grid_video(group, Path(out) / f"video-{name}.mp4").name]
             except RenderError as e:
-                notes[name] = f"no video: {e}"
-    return notes
+                videos[name] = [f"no video: {e}"]
+    return figures, videos
 
 
 def page(out, results: dict, cells: dict) -> Path:
@@ -121,20 +122,21 @@ def success_figure(rows, path) -> Path:
     return Path(path)
 
 
-def path_figure(group, path, title: str) -> Path:
-    """Initial state 0 of each cell: the one-step prediction error along the executed path
-    (top) and the path's distance to the training data, the support's radius dashed (bottom)."""
+def path_figure(traces, path, title: str) -> Path:
+    """Initial state 0 of each cell (``traces``, one scenario's): the one-step prediction error
+    along the executed path (top) and the path's distance to the training data, the support's
+    radius dashed (bottom)."""
     from symoden_bench.plots import _pyplot
     plt = _pyplot()
     fig, (a, b) = plt.subplots(2, 1, figsize=(7, 5), sharex=True, constrained_layout=True)
-    for i, c in enumerate(group):
-        t = c.extra["dt"] * np.arange(c.path["err"].shape[1])
-        label = f"{c.row['family']} / {c.row['controller']}"
-        a.semilogy(t, np.maximum(c.path["err"][0], 1e-16), color=f"C{i}", label=label, lw=1)
-        if "distance" in c.path:
-            b.plot(t, c.path["distance"][0], color=f"C{i}", lw=1)
-    if group and "support_radius" in group[0].extra:
-        b.axhline(group[0].extra["support_radius"], color="k", ls="--", lw=1,
+    for i, tr in enumerate(traces):
+        t = tr.dt * np.arange(len(tr.err))
+        a.semilogy(t, np.maximum(tr.err, 1e-16), color=f"C{i}",
+                   label=f"{tr.family} / {tr.controller}", lw=1)
+        if tr.distance is not None:
+            b.plot(t, tr.distance, color=f"C{i}", lw=1)
+    if traces and traces[0].support_radius is not None:
+        b.axhline(traces[0].support_radius, color="k", ls="--", lw=1,
                   label="edge of the training data")
         b.legend(frameon=False, fontsize=7)
     a.set(ylabel="one-step squared error", title=f"{title}: initial state 0")
@@ -146,28 +148,27 @@ def path_figure(group, path, title: str) -> Path:
     return Path(path)
 
 
-def grid_video(group, path) -> Path:
-    """Initial state 0 of every cell in ``group`` (one scenario), rendered side by side, one
+def grid_video(traces, path) -> Path:
+    """Initial state 0 of every cell (``traces``, one scenario's), rendered side by side, one
     tile each (COLUMNS per row), each labelled with its family, controller and outcome."""
     from symoden_bench import render
     from symoden_bench.control import hold_last_finite
-    from symoden_bench.controllers.bench import control_model
+    from symoden_bench.controllers.model import ControlModel
 
-    task = control_model(group[0].scenario, "truth").task
-    dt = group[0].extra["dt"]
+    task = ControlModel.truth(traces[0].domain).task
+    dt = traces[0].dt
     stride = max(1, math.ceil(1.0 / (dt * MAX_FPS)))
     tiles = []
-    for c in group:
-        ep = c.episodes
-        q, _ = task.unobserve(ep.x[0])
+    for tr in traces:
+        q, _ = task.unobserve(tr.x)
         q = hold_last_finite(q, q[0])[::stride]
-        t = dt * np.arange(len(ep.x[0]))[::stride]
-        outcome = "success" if ep.success[0] else "failure"
+        t = dt * np.arange(len(tr.x))[::stride]
+        outcome = "success" if tr.success else "failure"
         image = render.frames(task.sys, q, width=TILE[0], height=TILE[1] - LABEL_H)
         # the label on a strip above the picture, not over it (an upright link reaches the top)
         strip = np.zeros((len(t), LABEL_H, TILE[0], 3), dtype=np.uint8)
         for k, tk in enumerate(t):
-            strip[k] = render.label(strip[k], f"{c.row['family']} {c.row['controller']}: "
+            strip[k] = render.label(strip[k], f"{tr.family} {tr.controller}: "
                                               f"{outcome}  t = {tk:4.1f} s")
         tiles.append(np.concatenate([strip, image], axis=1))
     rows = math.ceil(len(tiles) / COLUMNS)
