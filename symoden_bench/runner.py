@@ -349,6 +349,18 @@ def _run_local(todo, out, workers, threads, address, summary, progress, cuda) ->
             bar.close()
 
 
+def worker_pool(workers: int) -> ProcessPoolExecutor:
+    """A pool of ``workers`` spawned processes that leave Ctrl-C to this one (which stops them
+    with `_stop`) and die with it."""
+    return ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                               initializer=_plain_worker_init, initargs=(os.getpid(),))
+
+
+def _plain_worker_init(parent: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent)
+
+
 def _stop(pool: ProcessPoolExecutor, grace: float = 5.0) -> None:
     """Stop the pool's workers now (SIGTERM, then SIGKILL after ``grace`` s) and wait until each
     is gone; a run stopped this way keeps its last checkpoint. A second Ctrl-C (or SIGTERM)

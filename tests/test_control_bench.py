@@ -68,7 +68,7 @@ def test_a_cell_row_has_exactly_the_schema_and_the_truths_path_error_is_the_inte
 
 def test_medians_are_null_where_nothing_succeeded():
     # no swing-up at |u| <= 2 takes less than 2 s: none succeeds in a 1 s episode
-    cell = bench.run_cell(SHORT, "truth", "mppi", n=2)
+    cell = bench.run_cell(SHORT, "truth", "mppi-lqr", n=2)
     assert cell.row["successes"] == 0
     assert cell.row["median_time_to_target_s"] is None and cell.row["median_effort"] is None
     assert cell.row["success_ci"][0] == 0.0
@@ -84,11 +84,11 @@ def test_refused_before_any_step_with_one_line():
         bench.run_cell(SHORT, "symoden", "swingup-lqr", other, n=2)
     assert "\n" not in str(e.value)
     with pytest.raises(bench.BenchError, match="not one of scenario"):
-        bench.run_cell("pendulum-swingup", "truth", "mppi", n=2)
+        bench.run_cell("pendulum-swingup", "truth", "mppi-lqr", n=2)
 
 
 def test_video_grid_has_one_tile_per_attempt(tmp_path):
-    cells = [bench.run_cell(SHORT, "truth", c, n=1) for c in ("swingup-lqr", "mppi")]
+    cells = [bench.run_cell(SHORT, "truth", c, n=1) for c in ("swingup-lqr", "mppi-lqr")]
     path = bench_report.grid_video([c.trace() for c in cells], tmp_path / "grid.mp4")
     frames = iio.imread(path, index=None)
     w, h = bench_report.TILE
@@ -123,15 +123,15 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
     # a second run apart, merged into one folder: rows together, one report
     other = tmp_path / "other"
     assert main(["control-bench", "--scenarios", "pendulum-swingup-u2", "--families", "naive",
-                 "--controllers", "mppi", "--n", "2", "--store", str(results), "--no-video",
+                 "--controllers", "mppi-lqr", "--n", "2", "--store", str(results), "--no-video",
                  "--out", str(other)]) == 0
     merged = bench.merge([out, other], tmp_path / "merged")
     assert [(r["family"], r["controller"]) for r in merged] == [       # in the table's order
-        ("truth", "swingup-lqr"), ("naive", "mppi"), ("symoden", "swingup-lqr")]
+        ("truth", "swingup-lqr"), ("naive", "mppi-lqr"), ("symoden", "swingup-lqr")]
     cells = json.loads((tmp_path / "merged" / "cells.json").read_text())
     assert len(cells["cells"]) == 3 and {c["family"] for c in cells["not_run"]} == {
         "naive", "geometric"}
-    assert "| pendulum-swingup-u2 | naive | mppi | " in (
+    assert "| pendulum-swingup-u2 | naive | mppi-lqr | " in (
         tmp_path / "merged" / "report.md").read_text()
     # one figure of the scenario, drawn anew from the sources' traces with every cell
     report = (tmp_path / "merged" / "report.md").read_text()
@@ -140,7 +140,7 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
         (r["scenario"], r["family"], r["controller"]) for r in merged]
     # a dropped cell leaves no row; a cell in two sources is kept once, the last one's
     kept = bench.merge([out, other], tmp_path / "kept", drop=[(1, "pendulum-swingup-u2", "naive",
-                                                                "mppi")])
+                                                                "mppi-lqr")])
     assert [r["family"] for r in kept] == ["truth", "symoden"]
     assert len(bench.merge([out, other, other], tmp_path / "twice")) == 3
     # a folder without traces (written before they were kept): every source's figure of the
@@ -175,3 +175,16 @@ def test_traces_round_trip_and_a_damaged_file_is_one_line(tmp_path):
     with pytest.raises(bench.BenchError, match="not a file of control-benchmark traces") as e:
         bench.load_traces(path)
     assert "\n" not in str(e.value)
+
+
+def test_cells_run_in_worker_processes_as_they_do_here(tmp_path):
+    kw = dict(scenarios=["pendulum-swingup-u2", "pendulum-swingup"], families=["truth"],
+              controllers=["swingup-lqr", "energy-shaping"], n=2, video=False, store=None)
+    here = bench.run(out=tmp_path / "here", **kw)
+    pooled = bench.run(out=tmp_path / "pooled", workers=2, **kw)
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k != "ms_per_step"} for r in rows]
+    assert len(here) == 2 and strip(pooled) == strip(here)
+    for a, b in zip(*(bench.load_traces(tmp_path / d / bench.TRACES) for d in ("here", "pooled"))):
+        np.testing.assert_array_equal(a.x, b.x)

@@ -13,7 +13,7 @@ import torch
 
 from symoden_bench import models, tasks
 from symoden_bench.controllers import (HOLD_S, LQR, TILT_TOL, ControlModel, ModelLacks, MPPI,
-                                       SwingUpLQR, TaskMismatch, run_episodes)
+                                       MPPICatch, SwingUpLQR, TaskMismatch, run_episodes)
 from symoden_bench.controllers.swingup import LQR_WEIGHTS
 from tests.truth import true_symoden
 
@@ -151,6 +151,19 @@ def test_pendulum_mppi_swings_up_at_u2():
     cm = ControlModel.truth("pendulum")
     res = run_episodes(MPPI(cm, u_max=2.0), "pendulum", seeds=range(4), u_max=2.0)
     _assert_swung_up(res, 2.0)
+
+
+def test_mppi_with_the_lqr_catch_replans_only_the_states_not_caught():
+    ctrl = MPPICatch(ControlModel.truth("pendulum"), u_max=2.0)
+    replanned = []
+    replan = ctrl.far.replan
+    ctrl.far.replan = lambda x0, plan: (replanned.append(len(x0)), replan(x0, plan))[1]
+    res = run_episodes(ctrl, "pendulum", seeds=range(4), u_max=2.0)
+    _assert_swung_up(res, 2.0)
+    steps, r = res.u.shape[1], ctrl.far.sizes["replan"]
+    assert replanned[0] == 4                     # all pumping from hanging
+    assert min(replanned) < 4                    # some caught while others pump
+    assert len(replanned) < steps // r           # all caught: the replans stop before the end
 
 
 def test_a_family_lacking_what_a_controller_needs_is_refused_before_any_step():

@@ -209,8 +209,8 @@ def control(c) -> None:
 def control_bench(c) -> None:
     from symoden_bench.controllers import bench
     c.description = ("Every family's learned model drives the true MuJoCo system through each "
-                     "controller that can use it (energy swing-up + LQR catch, MPPI, energy "
-                     "shaping), N seeded initial states per cell, the true model as the ceiling. "
+                     "controller that can use it (energy swing-up + LQR catch, MPPI + LQR catch, "
+                     "energy shaping), N seeded initial states per cell, the true model as the ceiling. "
                      "Writes DIR/results.json, DIR/cells.json and the report DIR/report.md.")
     c.add_argument("--scenarios", nargs="+", metavar="NAME",
                    help=f"default: all of {', '.join(bench.SCENARIOS)}")
@@ -225,6 +225,8 @@ def control_bench(c) -> None:
                         f"{bench.REFERENCE_STORE})")
     c.add_argument("--runs", nargs="+", metavar="RUN_DIR",
                    help="run folders whose models replace the store's of their (task, family)")
+    c.add_argument("--workers", type=_count(1), default=1,
+                   help="cells run at once, one process and one thread each (default: 1)")
     c.add_argument("--no-video", action="store_true", help="no video grid")
     c.add_argument("--out", required=True, metavar="DIR", help="output folder")
     c.set_defaults(func=commands.control_bench)

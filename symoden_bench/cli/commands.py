@@ -131,7 +131,7 @@ def control_bench(args) -> int:
     from symoden_bench.controllers import bench
     return bench.command(scenarios=args.scenarios, families=args.families,
                          controllers=args.controllers, out=args.out, n=args.n, store=args.store,
-                         runs=args.runs or (), video=not args.no_video)
+                         runs=args.runs or (), video=not args.no_video, workers=args.workers)
 
 
 def render(args) -> int:

@@ -3,7 +3,7 @@ learned family's), and an episode runner over `symoden_bench.envs`.
 
     >>> from symoden_bench import controllers as C
     >>> cm = C.ControlModel.truth("pendulum")            # or C.ControlModel.learned(model, ...)
-    >>> ctrl = C.SwingUpLQR(cm, u_max=2.0)               # or C.MPPI(cm, u_max=2.0)
+    >>> ctrl = C.SwingUpLQR(cm, u_max=2.0)               # or C.MPPICatch(cm, u_max=2.0)
     >>> res = C.run_episodes(ctrl, "pendulum", seeds=range(5), u_max=2.0)
     >>> res.success, res.time_to_target_s
 
@@ -14,9 +14,9 @@ python-control is imported as ``import control as ct`` (absolute), apart from th
 from symoden_bench.controllers.episode import HOLD_S, SPEED_TOL, TILT_TOL, Episodes, run_episodes
 from symoden_bench.controllers.model import (DOMAIN_TASK, ControlModel, Linearization, ModelLacks,
                                              TaskMismatch)
-from symoden_bench.controllers.mpc import MPPI
+from symoden_bench.controllers.mpc import MPPI, MPPICatch
 from symoden_bench.controllers.swingup import LQR, EnergyPump, SwingUpLQR
 
 __all__ = ["ControlModel", "Linearization", "ModelLacks", "TaskMismatch", "DOMAIN_TASK", "LQR",
-           "EnergyPump", "SwingUpLQR", "MPPI", "Episodes", "run_episodes", "TILT_TOL", "SPEED_TOL",
-           "HOLD_S"]
+           "EnergyPump", "SwingUpLQR", "MPPI", "MPPICatch", "Episodes", "run_episodes",
+           "TILT_TOL", "SPEED_TOL", "HOLD_S"]

@@ -29,6 +29,7 @@ import math
 import sys
 import time
 import zipfile
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -40,7 +41,7 @@ from symoden_bench import tasks as _tasks
 from symoden_bench.controllers.episode import HOLD_S, SPEED_TOL, TILT_TOL, Episodes, run_episodes
 from symoden_bench.controllers.model import (ControlModel, ModelLacks, TaskMismatch,
                                              capabilities_of)
-from symoden_bench.controllers.mpc import MPPI
+from symoden_bench.controllers.mpc import MPPICatch
 from symoden_bench.controllers.shaping import EnergyShapingControl
 from symoden_bench.controllers.swingup import SwingUpLQR
 from symoden_bench.solvers import rk4_step
@@ -64,7 +65,8 @@ MPC_DTYPE = torch.float32
 """The MPC rollouts' dtype, for every family (the truth too): float32 costs a learned SymODEN 0.63
 of float64's time per control step (17.5 against 27.8 s at 256 samples, 20 states)."""
 
-CONTROLLERS = {"swingup-lqr": SwingUpLQR, "mppi": MPPI, "energy-shaping": EnergyShapingControl}
+CONTROLLERS = {"swingup-lqr": SwingUpLQR, "mppi-lqr": MPPICatch,
+               "energy-shaping": EnergyShapingControl}
 """Controller name -> class (each takes a ControlModel and u_max; `needs` says what of the
 model)."""
 
@@ -100,7 +102,7 @@ def _fully_actuated(name: str, domain: str, env_task: str, about: str) -> Scenar
                     ("energy-shaping",), ("truth", "symoden"), dict(s.law), about)
 
 
-SWINGUP = ("swingup-lqr", "mppi")
+SWINGUP = ("swingup-lqr", "mppi-lqr")
 SCENARIOS = {
     "pendulum-swingup-u2": Scenario(
         "pendulum-swingup-u2", "pendulum", "swingup", {"u_max": 2.0}, SWINGUP,
@@ -200,8 +202,8 @@ def controller(scenario: Scenario, name: str, cm: ControlModel):
     u_max = scenario.options.get("u_max", _env_u_max(scenario))
     if name == "energy-shaping":
         return EnergyShapingControl(cm, u_max, **scenario.law)
-    if name == "mppi":
-        return MPPI(cm, u_max=u_max, dtype=MPC_DTYPE)
+    if name == "mppi-lqr":
+        return MPPICatch(cm, u_max=u_max, dtype=MPC_DTYPE)
     return CONTROLLERS[name](cm, u_max=u_max)
 
 
@@ -432,6 +434,58 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
     return todo, skipped
 
 
+_loaded: dict = {}
+"""This process's models and training supports, loaded once for all its cells."""
+
+
+def _cell(s, fam, c, mr, n, model_run):
+    """One cell of `run` (in this process or a worker's); a refusal is returned, not raised."""
+    if ("support", s.model_task) not in _loaded:
+        _loaded["support", s.model_task] = TrainingSupport(s.model_task)
+    model = None
+    if mr is not None:
+        if mr.path not in _loaded:
+            _loaded[mr.path] = mr.load()
+        model = _loaded[mr.path]
+    try:
+        return run_cell(s, fam, c, model, n=n, model_run=model_run,
+                        support=_loaded["support", s.model_task])
+    except (ModelLacks, TaskMismatch, BenchError) as e:
+        return e
+
+
+def _cells(jobs, workers: int) -> list:
+    """`_cell` of each job, in order: here (workers 1), or in a pool of ``workers`` processes,
+    the MPC cells of the learned models (the longest) started first. One line per cell as it
+    ends."""
+    def report(got):
+        if not isinstance(got, Exception):
+            r = got.row
+            print(f"  {r['scenario']} / {r['family']} / {r['controller']}: {r['successes']}/"
+                  f"{r['n']} ({got.extra['wall_s']:.0f} s, {r['ms_per_step']:.3g} ms per step "
+                  f"per episode)", flush=True)
+        return got
+
+    if workers <= 1 or len(jobs) == 1:
+        return [report(_cell(*j)) for j in jobs]
+    from symoden_bench import runner
+    order = sorted(range(len(jobs)), key=lambda i: (jobs[i][2] != "mppi-lqr",
+                                                    jobs[i][1] == "truth"))
+    pool = runner.worker_pool(workers)
+    try:
+        futures = {pool.submit(_cell, *jobs[i]): i for i in order}
+        got = [None] * len(jobs)
+        for fut in as_completed(futures):
+            i = futures[fut]
+            got[i] = report(fut.result())
+        return got
+    except KeyboardInterrupt:
+        runner._stop(pool)
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _rel(p: Path) -> str:
     try:
         return str(Path(p).resolve().relative_to(Path.cwd().resolve()))
@@ -441,11 +495,12 @@ def _rel(p: Path) -> str:
 
 def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
         n: int = N_DEFAULT, store=REFERENCE_STORE, runs=(), video: bool = True,
-        progress: bool = True) -> list[dict]:
+        workers: int = 1) -> list[dict]:
     """Run the benchmark's cells and write ``out``/results.json ({"rows": [...]}, ROW_KEYS),
     ``out``/cells.json (per cell: settings, failures, prediction error along the path, missing
-    and refused cells with why), and the report (`symoden_bench.controllers.bench_report`).
-    Returns the rows."""
+    and refused cells with why), TRACES and the report
+    (`symoden_bench.controllers.bench_report`), the cells run by ``workers`` processes (each cell
+    on one thread). Returns the rows."""
     from symoden_bench.controllers import bench_report
     from symoden_bench._io import write_json
 
@@ -456,32 +511,19 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
             f"{c['scenario']}/{c['family']}/{c['controller']}: {c['reason']}" for c in skipped)
             if skipped else "nothing to run")
     out.mkdir(parents=True, exist_ok=True)
-    cells, supports, loaded = [], {}, {}
-    for s, fam, c, mr in todo:
-        if s.model_task not in supports:
-            supports[s.model_task] = TrainingSupport(s.model_task)
-        model = None
-        if mr is not None:
-            if mr.path not in loaded:
-                loaded[mr.path] = mr.load()
-            model = loaded[mr.path]
-        try:
-            cell = run_cell(s, fam, c, model, n=n,
-                            model_run=None if mr is None else _rel(mr.path),
-                            support=supports[s.model_task])
-        except (ModelLacks, TaskMismatch, BenchError) as e:
+    jobs = [(s, fam, c, mr, n, None if mr is None else _rel(mr.path)) for s, fam, c, mr in todo]
+    cells = []
+    for job, got in zip(jobs, _cells(jobs, workers)):
+        s, fam, c, mr = job[:4]
+        if isinstance(got, (ModelLacks, TaskMismatch, BenchError)):
             skipped.append({"scenario": s.name, "family": fam, "controller": c,
-                            "why": "refused", "reason": str(e)})
+                            "why": "refused", "reason": str(got)})
             continue
+        cell = got
         cell.extra["reference_model"] = None if mr is None else mr.reference
         if s.law:
             cell.extra.update(_damping(s.law, mr))
         cells.append(cell)
-        if progress:
-            r = cell.row
-            print(f"  {r['scenario']} / {fam} / {c}: {r['successes']}/{r['n']} "
-                  f"({cell.extra['wall_s']:.0f} s, {r['ms_per_step']:.3g} ms per step per "
-                  f"episode)", flush=True)
     rows = [{k: cell.row[k] for k in ROW_KEYS} for cell in cells]
     results = {"rows": rows}
     details = {
@@ -632,11 +674,12 @@ def _names(values) -> list | None:
 
 
 def command(scenarios=None, families=None, controllers=None, out="control-bench", *,
-            n: int = N_DEFAULT, store=REFERENCE_STORE, runs=(), video: bool = True) -> int:
+            n: int = N_DEFAULT, store=REFERENCE_STORE, runs=(), video: bool = True,
+            workers: int = 1) -> int:
     """``symoden-bench control-bench``: run, print one line per cell and per cell not run, and
     return the exit status (0; BenchError for a request that cannot run at all)."""
     rows = run(_names(scenarios), _names(families), _names(controllers), out, n=n, store=store,
-               runs=runs, video=video)
+               runs=runs, video=video, workers=workers)
     cells = json.loads((Path(out) / "cells.json").read_text())
     for c in cells["not_run"]:
         print(f"  not run: {c['scenario']} / {c['family']} / {c['controller']}: {c['why']}: "

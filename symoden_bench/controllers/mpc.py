@@ -14,6 +14,10 @@ Cost per step, from the observation x (never the true state): W_UP * (1 - cos of
 tilt from upright) + W_V * |v|^2 + W_X * x_cart^2 + W_U * |u / u_max|^2, the last step weighted
 TERMINAL times; a cart beyond 0.9 of its range costs W_RANGE per step; a non-finite rollout (a
 learned model blowing up) costs +inf.
+
+`MPPICatch` (the control benchmark's ``mppi-lqr``) hands a state to the LQR catch of
+`symoden_bench.controllers.swingup`, from the same model, once it is near upright, and replans
+only the states not caught.
 """
 
 from __future__ import annotations
@@ -24,27 +28,19 @@ import numpy as np
 import torch
 
 from symoden_bench.controllers.model import ControlModel
+from symoden_bench.controllers.swingup import CATCH, LEAVE, Catch
 from symoden_bench.envs.cartpole import CART_LIMIT
 from symoden_bench.solvers import rk4_step
 
 SIZES = {
-    # tuned once on the true model, then frozen for every family
+    # tuned once on the true model (with the LQR catch, `MPPICatch`), then frozen for every family
     "pendulum": {"samples": 64, "horizon": 20, "replan": 2, "iterations": 1},
-    "cartpole": {"samples": 256, "horizon": 60, "replan": 2, "iterations": 1},
-    "acrobot": {"samples": 512, "horizon": 40, "replan": 1, "iterations": 2},
+    "cartpole": {"samples": 32, "horizon": 25, "replan": 2, "iterations": 1},
+    "acrobot": {"samples": 128, "horizon": 40, "replan": 4, "iterations": 1},
 }
-"""Per domain: samples per state, horizon (control steps of dt), replanning interval (steps),
-MPPI rounds per replan. Measured on the true model, tuning seeds 100... then seeds 300-319:
-pendulum at u_max = 2, first at 256 samples, horizon 30 (1.5 s, about one small-swing period
-2 pi / sqrt(15) = 1.6 s), replanning every step: 20/20 and 20/20; then, for the control
-benchmark's budget (a learned SymODEN's rollouts cost 17 s per control step of 20 states at
-those sizes on one shared core), re-tuned on seeds 100-109: 64 samples, horizon 20 (1 s),
-replanning every other step, 10/10 (median 3.65 s to target; 32 samples and horizon 30: 10/10
-in 5.1 s; 256 x 30 x 1: 3.45 s), 12 times cheaper; cartpole, 9/10 (one upright but not still: |v| up to 0.61) and 20/20
-(horizon 1.2 s, replanning every 40 ms); acrobot, 6/6 and 19/20 (one not held by the 20 s) with
-512 samples and 2 rounds (at 256 samples and one round, 0/2: near upright, not held within the
-tolerance). Cost per control step on one shared core, N = 20 states: 0.27 s (pendulum),
-0.24 s (cartpole, replanning every other step), 1.6 s (acrobot)."""
+"""Per domain: samples per state, horizon (control steps of dt), replanning interval (control
+steps), MPPI rounds per replan. How they were chosen, and what each costs: docs/control.md,
+"MPPI sizes"."""
 
 NOISE = 0.5
 """Sampling standard deviation, as a fraction of u_max."""
@@ -123,23 +119,23 @@ class MPPI:
         return S.reshape(N, K)
 
     @torch.no_grad()
-    def replan(self, x0) -> None:
-        """Update the plan (N, H, nu) from observations x0 (N, obs_dim)."""
+    def replan(self, x0, plan):
+        """The plan (n, H, nu) updated from observations x0 (n, obs_dim)."""
         threads = torch.get_num_threads()
         torch.set_num_threads(THREADS)
         try:
-            self._replan(x0)
+            return self._replan(x0, plan)
         finally:
             torch.set_num_threads(threads)
 
-    def _replan(self, x0) -> None:
-        N, H, nu = self.plan.shape
+    def _replan(self, x0, plan):
+        N, H, nu = plan.shape
         K = self.sizes["samples"]
         sigma = NOISE * self.u_max
         for _ in range(self.sizes["iterations"]):
             eps = torch.randn(N, K, H, nu, generator=self.gen, dtype=self.dtype) * sigma
             eps[:, 0] = 0.0
-            U = torch.maximum(torch.minimum(self.plan[:, None] + eps, self.u_max), -self.u_max)
+            U = torch.maximum(torch.minimum(plan[:, None] + eps, self.u_max), -self.u_max)
             S = self.rollout_cost(x0, U)
             S_min = S.min(1, keepdim=True).values
             finite = torch.isfinite(S_min[:, 0])
@@ -149,11 +145,13 @@ class MPPI:
             w = torch.where(torch.isfinite(S), w, torch.zeros_like(w))
             w = w / w.sum(1, keepdim=True).clamp_min(1e-300)
             new = (w[..., None, None] * U).sum(1)
-            self.plan = torch.where(finite[:, None, None], new, self.plan)
+            plan = torch.where(finite[:, None, None], new, plan)
             sigma = sigma / 2
+        return plan
 
-    def __call__(self, x):
-        """u (N, nu) at observations x (N, obs_dim)."""
+    def act(self, x, rows):
+        """u (N, nu) at observations x (N, obs_dim), replanning (every REPLAN calls) the rows
+        ``rows`` (bool (N,)) only: the others' plans are shifted on unchanged."""
         x = torch.as_tensor(np.asarray(x, dtype=np.float64)).to(self.dtype)
         if self.plan is None or self.plan.shape[0] != x.shape[0]:
             self.reset(x.shape[0])
@@ -162,11 +160,28 @@ class MPPI:
             if self.k:
                 self.plan = torch.cat([self.plan[:, r:], self.plan[:, -1:].expand(-1, r, -1)], 1)
             # a state already non-finite keeps its plan; the runner fails it on its own
-            ok = torch.isfinite(x).all(-1)
-            if ok.any():
-                keep = self.plan.clone()
-                self.replan(torch.where(ok[:, None], x, torch.zeros_like(x)))
-                self.plan = torch.where(ok[:, None, None], self.plan, keep)
+            idx = torch.nonzero(torch.isfinite(x).all(-1) & torch.as_tensor(rows))[:, 0]
+            if len(idx):
+                self.plan[idx] = self.replan(x[idx], self.plan[idx])
         u = self.plan[:, self.k % r]
         self.k += 1
         return u.double().numpy().copy()
+
+    def __call__(self, x):
+        """u (N, nu) at observations x (N, obs_dim)."""
+        return self.act(x, np.ones(len(x), dtype=bool))
+
+
+class MPPICatch(Catch):
+    """MPPI (`MPPI`, through the same model) far from upright, the LQR catch of
+    `symoden_bench.controllers.swingup` near it; replans only the states not caught. Needs
+    only the field, so it runs from every family."""
+
+    name = "mppi-lqr"
+    needs = ("field",)
+
+    def __init__(self, cm: ControlModel, u_max, seed: int = 0, dtype=torch.float64,
+                 catch: float = CATCH, leave: float = LEAVE, lqr: dict | None = None, **sizes):
+        cm.require(self.needs, "MPPI + LQR")
+        super().__init__(cm, u_max, MPPI(cm, u_max, seed=seed, dtype=dtype, **sizes), catch,
+                         leave, lqr)

@@ -192,22 +192,28 @@ class EnergyPump:
     def reset(self, n: int) -> None:
         pass
 
+    def act(self, x, rows):
+        """u (N, nu) at observations x (N, obs_dim), computed on the rows ``rows`` (bool (N,))
+        only (zero elsewhere)."""
+        x = np.asarray(x, dtype=np.float64)
+        u = np.zeros((len(x), self.cm.nu))
+        if rows.any():
+            u[rows] = self.control(*self.cm.to_qv(x[rows]))
+        return u
+
     def __call__(self, x):
         return self.control(*self.cm.to_qv(np.asarray(x, dtype=np.float64)))
 
 
-class SwingUpLQR:
-    """Energy pumping far from upright, the LQR catch near it (the module's switching rule);
-    stateful per episode (the mode of each of the batch's states): call `reset(n)` first."""
+class Catch:
+    """A swing-up law far from upright, the LQR catch near it (the module's switching rule):
+    ``far`` is a controller with `act(x, rows)` (u (N, nu), of which the rows ``rows`` are
+    used; only those need computing). Stateful per episode (the mode of each of the batch's
+    states): call `reset(n)` first."""
 
-    name = "swingup-lqr"
-    needs = ("energy", "field")
-
-    def __init__(self, cm: ControlModel, u_max, catch: float = CATCH, leave: float = LEAVE,
-                 lqr: dict | None = None, pump: dict | None = None):
-        cm.require(self.needs, "energy swing-up + LQR")
-        self.cm = cm
-        self.pump = EnergyPump(cm, u_max, **(pump or {}))
+    def __init__(self, cm: ControlModel, u_max, far, catch: float = CATCH, leave: float = LEAVE,
+                 lqr: dict | None = None):
+        self.cm, self.far = cm, far
         self.lqr = LQR(cm, u_max, **(lqr or {}))
         self.rho = catch * self.lqr.rho_lin
         self.rho_leave = leave * self.rho
@@ -215,17 +221,32 @@ class SwingUpLQR:
 
     def reset(self, n: int) -> None:
         self.caught = np.zeros(n, dtype=bool)
+        if hasattr(self.far, "reset"):
+            self.far.reset(n)
 
-    def control(self, q, v):
+    def __call__(self, x):
+        """u (N, nu) at observations x (N, obs_dim)."""
+        x = np.asarray(x, dtype=np.float64)
+        q, v = self.cm.to_qv(x)
         W = self.lqr.lyapunov(q, v)
         if self.caught.shape != W.shape:
             self.reset(len(W))
         self.caught = np.where(self.caught, W <= self.rho_leave, W <= self.rho)
         u = self.lqr.control(q, v)
-        if not self.caught.all():
-            far = ~self.caught
-            u[far] = self.pump.control(np.asarray(q)[far], np.asarray(v)[far])
+        far = ~self.caught
+        if far.any():
+            u[far] = self.far.act(x, far)[far]
         return u
 
-    def __call__(self, x):
-        return self.control(*self.cm.to_qv(np.asarray(x, dtype=np.float64)))
+
+class SwingUpLQR(Catch):
+    """Energy pumping (`EnergyPump`) far from upright, the LQR catch near it."""
+
+    name = "swingup-lqr"
+    needs = ("energy", "field")
+
+    def __init__(self, cm: ControlModel, u_max, catch: float = CATCH, leave: float = LEAVE,
+                 lqr: dict | None = None, pump: dict | None = None):
+        cm.require(self.needs, "energy swing-up + LQR")
+        super().__init__(cm, u_max, EnergyPump(cm, u_max, **(pump or {})), catch, leave, lqr)
+        self.pump = self.far
