@@ -70,7 +70,7 @@ def test_mpc_control_step(benchmark, domain, family):
         benchmark.extra_info.update(
             dt_s=task.dt, replan_every=ctrl.sizes["replan"], sizes=ctrl.sizes,
             real_time_budget_s=task.dt * ctrl.sizes["replan"])
-        benchmark.pedantic(ctrl.replan, args=(x,), rounds=3, warmup_rounds=1)
+        plan = benchmark.pedantic(ctrl.replan, args=(x, ctrl.plan), rounds=3, warmup_rounds=1)
     finally:
         torch.set_num_threads(threads)
-    assert torch.isfinite(ctrl.plan).all()
+    assert plan.shape == ctrl.plan.shape and torch.isfinite(plan).all()
