@@ -188,3 +188,37 @@ def test_cells_run_in_worker_processes_as_they_do_here(tmp_path):
     assert len(here) == 2 and strip(pooled) == strip(here)
     for a, b in zip(*(bench.load_traces(tmp_path / d / bench.TRACES) for d in ("here", "pooled"))):
         np.testing.assert_array_equal(a.x, b.x)
+
+
+def test_an_interrupted_benchmark_resumes_from_the_cells_it_finished(tmp_path, monkeypatch):
+    kw = dict(scenarios=["pendulum-swingup-u2", "pendulum-swingup"], families=["truth"],
+              controllers=["swingup-lqr", "energy-shaping"], n=2, video=False, store=None)
+    whole = bench.run(out=tmp_path / "whole", **kw)
+    run_cell, calls = bench.run_cell, []
+
+    def interrupted(*a, **k):
+        calls.append(a[:3])
+        if len(calls) == 2:
+            raise KeyboardInterrupt                     # Ctrl-C during the second cell
+        return run_cell(*a, **k)
+    monkeypatch.setattr(bench, "run_cell", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        bench.run(out=tmp_path / "cut", **kw)
+    assert len(list((tmp_path / "cut" / bench.PARTIAL).glob("*.npz"))) == 1
+    assert not (tmp_path / "cut" / "results.json").exists()
+    calls.clear()
+    resumed = bench.run(out=tmp_path / "cut", **kw)     # the same call again
+    assert len(calls) == 1                              # only the cell not finished ran
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k != "ms_per_step"} for r in rows]
+    assert strip(resumed) == strip(whole)
+    for a, b in zip(*(bench.load_traces(tmp_path / d / bench.TRACES) for d in ("whole", "cut"))):
+        np.testing.assert_array_equal(a.x, b.x)
+    assert not (tmp_path / "cut" / bench.PARTIAL).exists()
+    # a damaged finished cell is run again, not trusted
+    monkeypatch.setattr(bench, "run_cell", run_cell)
+    (tmp_path / "cut" / bench.PARTIAL).mkdir()
+    job = (bench.SCENARIOS["pendulum-swingup"], "truth", "energy-shaping", None, 2, None)
+    (tmp_path / "cut" / bench.PARTIAL / f"{bench._digest(job)}.npz").write_bytes(b"not a zip")
+    assert strip(bench.run(out=tmp_path / "cut", **kw)) == strip(whole)

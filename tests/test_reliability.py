@@ -79,6 +79,44 @@ def test_ctrl_c_stops_the_workers_at_once_keeps_checkpoints_and_exits_130(tmp_pa
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_ctrl_c_stops_the_control_benchmark_and_the_same_command_resumes_it(tmp_path):
+    out = tmp_path / "ctl"
+    cmd = [sys.executable, "-m", "symoden_bench", "control-bench", "--scenarios",
+           "pendulum-swingup-u2", "cartpole-swingup", "acrobot-swingup", "--families", "truth",
+           "--controllers", "mppi-lqr", "--n", "6", "--workers", "2", "--no-video", "--store",
+           str(tmp_path / "none"), "--out", str(out)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 180
+    # the pendulum's cell, the shortest, published (not the hidden file it is written to)
+    while not [f for f in out.glob(".cells/*.npz") if not f.name.startswith(".")]:
+        if time.time() > deadline or proc.poll() is not None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            pytest.fail(f"no cell finished: {proc.communicate()}")
+        time.sleep(0.2)
+    workers = _workers(proc.pid)
+    assert workers
+    os.killpg(proc.pid, signal.SIGINT)                 # Ctrl-C, the others still running
+    try:
+        _, err = proc.communicate(timeout=30)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL) if proc.poll() is None else None
+    assert proc.returncode == 130, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "resume with: symoden-bench control-bench" in lines[0], err
+    assert not [k for k in workers if _alive(k)], (workers, err)
+    assert not (out / "results.json").exists()
+    again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert "pendulum-swingup-u2 / truth / mppi-lqr: 6/6" in again.stdout
+    assert again.stdout.count("kept from an interrupted run") == 1, again.stdout
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    assert [r["successes"] for r in rows] == [6, 6, 6]
+    assert not (out / ".cells").exists()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_workers_die_with_their_sweep_and_hold_the_store_until_then(tmp_path):
     out = tmp_path / "store"
     proc = _long_sweep(out)

@@ -7,6 +7,8 @@ import shlex
 import signal
 import sys
 import time
+from contextlib import contextmanager
+from pathlib import Path
 
 
 def data(args) -> int:
@@ -129,9 +131,14 @@ def control(args) -> int:
 
 def control_bench(args) -> int:
     from symoden_bench.controllers import bench
-    return bench.command(scenarios=args.scenarios, families=args.families,
-                         controllers=args.controllers, out=args.out, n=args.n, store=args.store,
-                         runs=args.runs or (), video=not args.no_video, workers=args.workers)
+    with _sigterm_as_ctrl_c():
+        try:
+            return bench.command(scenarios=args.scenarios, families=args.families,
+                                 controllers=args.controllers, out=args.out, n=args.n,
+                                 store=args.store, runs=args.runs or (),
+                                 video=not args.no_video, workers=args.workers)
+        except KeyboardInterrupt:
+            return _interrupted(f"the finished cells are kept in {Path(args.out) / bench.PARTIAL}")
 
 
 def render(args) -> int:
@@ -156,6 +163,23 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+@contextmanager
+def _sigterm_as_ctrl_c():
+    """Within the block, SIGTERM (`kill`) stops the command as Ctrl-C does."""
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _interrupted(kept: str) -> int:
+    """One line on stderr after Ctrl-C: what is ``kept``, and the command that resumes; 130."""
+    again = " ".join(shlex.quote(a) for a in ["symoden-bench", *sys.argv[1:]])
+    print(f"\ninterrupted: {kept}; resume with: {again}", file=sys.stderr)
+    return 130
+
+
 def run(args) -> int:
     from symoden_bench import report, runner, sweep
 
@@ -173,18 +197,13 @@ def run(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = args.out or f"results/{preset.name}"
-    previous = signal.signal(signal.SIGTERM, _interrupt)      # `kill` stops a sweep as Ctrl-C
-    try:
-        summary = runner.run_sweep(preset, out, backend=args.backend, workers=args.workers,
-                                   threads=args.threads, address=args.address,
-                                   progress=not args.quiet)
-    except KeyboardInterrupt:
-        again = " ".join(shlex.quote(a) for a in ["symoden-bench", *sys.argv[1:]])
-        print(f"\ninterrupted: finished runs and checkpoints are kept in {out}; resume with: "
-              f"{again}", file=sys.stderr)
-        return 130
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    with _sigterm_as_ctrl_c():
+        try:
+            summary = runner.run_sweep(preset, out, backend=args.backend, workers=args.workers,
+                                       threads=args.threads, address=args.address,
+                                       progress=not args.quiet)
+        except KeyboardInterrupt:
+            return _interrupted(f"finished runs and checkpoints are kept in {out}")
     print(f"{preset.name}: {len(summary.finished)} finished, {len(summary.skipped)} already done, "
           f"{len(summary.diverged)} diverged, {len(summary.failed)} failed, "
           f"{len(summary.unfinished)} unfinished, in {summary.wall_s:.0f} s")

@@ -24,8 +24,10 @@ line, before any step).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import shutil
 import sys
 import time
 import zipfile
@@ -454,30 +456,89 @@ def _cell(s, fam, c, mr, n, model_run):
         return e
 
 
-def _cells(jobs, workers: int) -> list:
-    """`_cell` of each job, in order: here (workers 1), or in a pool of ``workers`` processes,
-    the MPC cells of the learned models (the longest) started first. One line per cell as it
-    ends."""
-    def report(got):
-        if not isinstance(got, Exception):
-            r = got.row
-            print(f"  {r['scenario']} / {r['family']} / {r['controller']}: {r['successes']}/"
-                  f"{r['n']} ({got.extra['wall_s']:.0f} s, {r['ms_per_step']:.3g} ms per step "
-                  f"per episode)", flush=True)
-        return got
+PARTIAL = ".cells"
+"""The folder (inside a benchmark folder) of the cells a run has finished, one npz each, named by
+a digest of the cell's settings and model: the same command, interrupted, resumes from them. It
+is removed once the benchmark folder is written."""
+_EPISODE_ARRAYS = ("success", "time_to_target_s", "held_to_end", "peak_abs_u", "effort", "x", "u")
 
-    if workers <= 1 or len(jobs) == 1:
-        return [report(_cell(*j)) for j in jobs]
+
+def _digest(job) -> str:
+    """What a cell's result depends on besides the code: its scenario, family, controller, n,
+    the MPC sizes and the model's bytes."""
+    s, fam, c, mr, n, _ = job
+    h = hashlib.sha256(json.dumps(
+        {"scenario": s.name, "domain": s.domain, "env_task": s.env_task,
+         "options": _jsonable(s.options), "law": _jsonable(s.law), "family": fam,
+         "controller": c, "n": n, "rule": SUCCESS_RULE, "mpc_dtype": str(MPC_DTYPE),
+         "mpc": _mpc_sizes().get(s.domain) if c == "mppi-lqr" else None},
+        sort_keys=True).encode())
+    if mr is not None:
+        h.update((Path(mr.path) / "model.pt").read_bytes())
+    return h.hexdigest()[:20]
+
+
+def _save_cell(path: Path, cell: Cell) -> None:
+    from symoden_bench._io import atomic_path
+    ep = cell.episodes
+    arrays = {f"episodes.{k}": getattr(ep, k) for k in _EPISODE_ARRAYS}
+    arrays.update({f"path.{k}": v for k, v in cell.path.items()})
+    arrays["meta"] = np.array(json.dumps(_jsonable(
+        {"row": cell.row, "extra": cell.extra, "failure": ep.failure, "dt": ep.dt,
+         "ms_per_step": ep.ms_per_step, "info": ep.info})))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **arrays)
+
+
+def _load_cell(path: Path, scenario: Scenario) -> Cell | None:
+    """The cell `_save_cell` wrote to ``path``; None where it is missing or unreadable."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            ep = Episodes(**{k: z[f"episodes.{k}"] for k in _EPISODE_ARRAYS},
+                          failure=meta["failure"], dt=meta["dt"],
+                          ms_per_step=meta["ms_per_step"], info=meta["info"])
+            trail = {k.removeprefix("path."): z[k] for k in z.files if k.startswith("path.")}
+        return Cell(row=meta["row"], episodes=ep, path=trail, extra=meta["extra"],
+                    scenario=scenario)
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile):
+        return None
+
+
+def _cells(jobs, workers: int, partial: Path) -> list:
+    """`_cell` of each job, in order: here (workers 1), or in a pool of ``workers`` processes,
+    the MPC cells of the learned models (the longest) started first; each finished cell saved
+    in ``partial``, and one already there (an interrupted run's) kept. One line per cell."""
+    got = [None] * len(jobs)
+    paths = [partial / f"{_digest(j)}.npz" for j in jobs]
+
+    def finish(i, result, note=""):
+        if not isinstance(result, Exception):
+            if not note:
+                _save_cell(paths[i], result)
+            r = result.row
+            print(f"  {r['scenario']} / {r['family']} / {r['controller']}: {r['successes']}/"
+                  f"{r['n']} ({result.extra['wall_s']:.0f} s, {r['ms_per_step']:.3g} ms per "
+                  f"step per episode){note}", flush=True)
+        got[i] = result
+
+    for i, j in enumerate(jobs):
+        kept = _load_cell(paths[i], j[0]) if paths[i].exists() else None
+        if kept is not None:
+            finish(i, kept, note=", kept from an interrupted run")
+    todo = [i for i in range(len(jobs)) if got[i] is None]
+    if workers <= 1 or len(todo) <= 1:
+        for i in todo:
+            finish(i, _cell(*jobs[i]))
+        return got
     from symoden_bench import runner
-    order = sorted(range(len(jobs)), key=lambda i: (jobs[i][2] != "mppi-lqr",
-                                                    jobs[i][1] == "truth"))
+    todo.sort(key=lambda i: (jobs[i][2] != "mppi-lqr", jobs[i][1] == "truth"))
     pool = runner.worker_pool(workers)
     try:
-        futures = {pool.submit(_cell, *jobs[i]): i for i in order}
-        got = [None] * len(jobs)
+        futures = {pool.submit(_cell, *jobs[i]): i for i in todo}
         for fut in as_completed(futures):
-            i = futures[fut]
-            got[i] = report(fut.result())
+            finish(futures[fut], fut.result())
         return got
     except KeyboardInterrupt:
         runner._stop(pool)
@@ -500,7 +561,8 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
     ``out``/cells.json (per cell: settings, failures, prediction error along the path, missing
     and refused cells with why), TRACES and the report
     (`symoden_bench.controllers.bench_report`), the cells run by ``workers`` processes (each cell
-    on one thread). Returns the rows."""
+    on one thread). Interrupted, the same call resumes from the cells it finished (PARTIAL).
+    Returns the rows."""
     from symoden_bench.controllers import bench_report
     from symoden_bench._io import write_json
 
@@ -513,7 +575,7 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(s, fam, c, mr, n, None if mr is None else _rel(mr.path)) for s, fam, c, mr in todo]
     cells = []
-    for job, got in zip(jobs, _cells(jobs, workers)):
+    for job, got in zip(jobs, _cells(jobs, workers, out / PARTIAL)):
         s, fam, c, mr = job[:4]
         if isinstance(got, (ModelLacks, TaskMismatch, BenchError)):
             skipped.append({"scenario": s.name, "family": fam, "controller": c,
@@ -542,6 +604,7 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
     write_json(out / "results.json", results)
     write_json(out / "cells.json", details)
     bench_report.page(out, results, details)
+    shutil.rmtree(out / PARTIAL, ignore_errors=True)
     return rows
 
 
@@ -554,7 +617,6 @@ def merge(sources, out, drop=(), video: bool = True) -> list[dict]:
     (written before they were kept) keeps instead every source's figures and videos of it, each
     under its own name. ``drop``: (source index, scenario, family, controller) cells left out.
     ``out`` may be one of the sources. Returns the rows."""
-    import shutil
     import tempfile
 
     from symoden_bench.controllers import bench_report
