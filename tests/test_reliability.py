@@ -30,6 +30,13 @@ def _workers(pid: int) -> list[int]:
     return [k for k in children if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
 
 
+def _default_sigint() -> None:
+    """In a child before exec: SIGINT as a shell gives it (default and unblocked), whatever this
+    test process inherited or was left with by an earlier test's libraries."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def _alive(pid: int) -> bool:
     """Whether ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
     try:
@@ -45,8 +52,8 @@ def _long_sweep(out: Path):
            "--workers", "1", "--threads", "1", "--no-report", "--quiet",
            "--set", "train.epochs=1000000", *(a for o in ONE_RUN for a in ("--set", o))]
     proc = subprocess.Popen(cmd, env={**os.environ, "OMP_NUM_THREADS": "1"},
-                            start_new_session=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            start_new_session=True, preexec_fn=_default_sigint,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while not list(out.glob("runs/*/checkpoint.pt")):
         if time.time() > deadline or proc.poll() is not None:
@@ -83,11 +90,11 @@ def test_ctrl_c_stops_the_control_benchmark_and_the_same_command_resumes_it(tmp_
     out = tmp_path / "ctl"
     cmd = [sys.executable, "-m", "symoden_bench", "control-bench", "--scenarios",
            "pendulum-swingup-u2", "cartpole-swingup", "acrobot-swingup", "--families", "truth",
-           "--controllers", "mppi-lqr", "--n", "6", "--workers", "2", "--no-video", "--store",
+           "--controllers", "mppi-lqr", "--n", "10", "--workers", "2", "--no-video", "--store",
            str(tmp_path / "none"), "--out", str(out)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, preexec_fn=_default_sigint,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 180
     # the pendulum's cell, the shortest, published (not the hidden file it is written to)
     while not [f for f in out.glob(".cells/*.npz") if not f.name.startswith(".")]:
@@ -102,17 +109,17 @@ def test_ctrl_c_stops_the_control_benchmark_and_the_same_command_resumes_it(tmp_
         _, err = proc.communicate(timeout=30)
     finally:
         os.killpg(proc.pid, signal.SIGKILL) if proc.poll() is None else None
-    assert proc.returncode == 130, err
+    assert proc.returncode == 130, (err, signal.getsignal(signal.SIGINT))
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and "resume with: symoden-bench control-bench" in lines[0], err
     assert not [k for k in workers if _alive(k)], (workers, err)
     assert not (out / "results.json").exists()
     again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
-    assert "pendulum-swingup-u2 / truth / mppi-lqr: 6/6" in again.stdout
+    assert "pendulum-swingup-u2 / truth / mppi-lqr: 10/10" in again.stdout
     assert again.stdout.count("kept from an interrupted run") == 1, again.stdout
     rows = json.loads((out / "results.json").read_text())["rows"]
-    assert [r["successes"] for r in rows] == [6, 6, 6]
+    assert [r["successes"] for r in rows] == [10, 10, 10]
     assert not (out / ".cells").exists()
 
 

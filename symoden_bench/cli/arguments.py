@@ -211,7 +211,8 @@ def control_bench(c) -> None:
     c.description = ("Every family's learned model drives the true MuJoCo system through each "
                      "controller that can use it (energy swing-up + LQR catch, MPPI + LQR catch, "
                      "energy shaping), N seeded initial states per cell, the true model as the ceiling. "
-                     "Writes DIR/results.json, DIR/cells.json and the report DIR/report.md.")
+                     "Writes DIR/results.json, DIR/cells.json and the report DIR/report.md; "
+                     "stopped, the same command resumes from the cells it finished.")
     c.add_argument("--scenarios", nargs="+", metavar="NAME",
                    help=f"default: all of {', '.join(bench.SCENARIOS)}")
     c.add_argument("--families", nargs="+", metavar="FAMILY",
@@ -225,7 +226,7 @@ def control_bench(c) -> None:
                         f"{bench.REFERENCE_STORE})")
     c.add_argument("--runs", nargs="+", metavar="RUN_DIR",
                    help="run folders whose models replace the store's of their (task, family)")
-    c.add_argument("--workers", type=_count(1), default=1,
+    c.add_argument("--workers", type=_count(1), default=1, metavar="K",
                    help="cells run at once, one process and one thread each (default: 1)")
     c.add_argument("--no-video", action="store_true", help="no video grid")
     c.add_argument("--out", required=True, metavar="DIR", help="output folder")
