@@ -24,6 +24,7 @@ line, before any step).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -474,8 +475,17 @@ def _digest(job) -> str:
          "mpc": _mpc_sizes().get(s.domain) if c == "mppi-lqr" else None},
         sort_keys=True).encode())
     if mr is not None:
-        h.update((Path(mr.path) / "model.pt").read_bytes())
+        f = Path(mr.path) / "model.pt"
+        st = f.stat()
+        h.update(_model_digest(f, st.st_size, st.st_mtime_ns))
     return h.hexdigest()[:20]
+
+
+@functools.lru_cache(maxsize=None)
+def _model_digest(path: Path, size: int, mtime_ns: int) -> bytes:
+    """SHA-256 of a model file, read once however many cells use it (size and mtime key the
+    cache, so a file rewritten in place is read again)."""
+    return hashlib.sha256(path.read_bytes()).digest()
 
 
 def _save_cell(path: Path, cell: Cell) -> None:

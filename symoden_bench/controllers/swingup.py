@@ -207,8 +207,8 @@ class EnergyPump:
 
 class Catch:
     """A swing-up law far from upright, the LQR catch near it (the module's switching rule):
-    ``far`` is a controller with `act(x, rows)` (u (N, nu), of which the rows ``rows`` are
-    used; only those need computing). Stateful per episode (the mode of each of the batch's
+    ``far`` is a controller with `reset(n)` and `act(x, rows)` (u (N, nu), of which the rows
+    ``rows`` are used; only those need computing). Stateful per episode (the mode of each of the batch's
     states): call `reset(n)` first."""
 
     def __init__(self, cm: ControlModel, u_max, far, catch: float = CATCH, leave: float = LEAVE,
@@ -221,8 +221,7 @@ class Catch:
 
     def reset(self, n: int) -> None:
         self.caught = np.zeros(n, dtype=bool)
-        if hasattr(self.far, "reset"):
-            self.far.reset(n)
+        self.far.reset(n)
 
     def __call__(self, x):
         """u (N, nu) at observations x (N, obs_dim)."""
@@ -249,4 +248,3 @@ class SwingUpLQR(Catch):
                  lqr: dict | None = None, pump: dict | None = None):
         cm.require(self.needs, "energy swing-up + LQR")
         super().__init__(cm, u_max, EnergyPump(cm, u_max, **(pump or {})), catch, leave, lqr)
-        self.pump = self.far
