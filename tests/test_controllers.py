@@ -4,6 +4,7 @@ LQR catch, MPPI, refusals, and the episode runner's failures."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import control as ct
@@ -18,6 +19,7 @@ from symoden_bench.controllers.swingup import LQR_WEIGHTS
 from tests.truth import true_symoden
 
 SEEDS = range(5)
+RUNS = Path(__file__).parents[1] / "docs" / "results" / "paper" / "runs"
 
 
 @pytest.fixture(autouse=True)
@@ -145,6 +147,23 @@ def test_a_trained_symoden_swings_the_true_pendulum_up_at_u2():
     np.testing.assert_allclose(ctrl.lqr.K, truth.K, rtol=0.02)     # measured: 0.4%
     res = run_episodes(ctrl, "pendulum", seeds=SEEDS[:3], u_max=2.0)
     _assert_swung_up(res, 2.0)
+
+
+def test_the_pump_puts_a_learned_energy_back_in_joules(monkeypatch):
+    # the committed task 4 SymODEN: its E is E_true / beta + c, beta = 12.8 (metrics.json).
+    # Spong's pump carries E twice, so in the model's own units it pumps 1 / beta^2 as hard:
+    # reproduced with the unit forced to 1, then fixed by the model's own energy unit
+    run, = RUNS.glob("acrobot.symoden.*")
+    beta = json.loads((run / "metrics.json").read_text())["learned"]["beta"]
+    cm = ControlModel.learned(models.load(run / "model.pt"), "acrobot")
+    assert ControlModel.truth("acrobot").energy_unit() == pytest.approx(1.0, abs=1e-12)
+    assert 1.0 / cm.energy_unit() == pytest.approx(beta, rel=0.02)           # measured: 0.7%
+    res = run_episodes(SwingUpLQR(cm, u_max=10.0), "acrobot", seeds=SEEDS[:3], u_max=10.0)
+    _assert_swung_up(res, 10.0)
+    monkeypatch.setattr(cm, "energy_unit", lambda: 1.0)
+    stuck = run_episodes(SwingUpLQR(cm, u_max=10.0), "acrobot", seeds=SEEDS[:2], u_max=10.0)
+    assert not stuck.success.any()
+    assert stuck.x[:, :, 0].min() > np.cos(0.2)             # cos q1: never leaves hanging
 
 
 def test_pendulum_mppi_swings_up_at_u2():

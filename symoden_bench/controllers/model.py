@@ -129,6 +129,27 @@ class ControlModel:
         """Total energy (B,), J."""
         raise NotImplementedError
 
+    def energy_and_dv(self, q, v):
+        """E (B,) and dE/dv (B, nq) by autograd, numpy, at q, v (B, nq) torch float64."""
+        v = v.clone().requires_grad_(True)
+        with torch.enable_grad():
+            E = self.energy(q, v)
+            dE, = torch.autograd.grad(E.sum(), v)
+        return E.detach().numpy(), dE.numpy()
+
+    def energy_unit(self, n: int = 256, seed: int = 0) -> float:
+        """s, the model's energy per true joule, from the power its input does: the model's
+        dE/dt per unit u (dE/dv . d(dv/dt)/du) against the actuator's g^T dq/dt (g the MJCF's
+        constant input matrix, a rule of the task rather than something learned), by least
+        squares over n states drawn in the task's training ranges. 1 for the truth, 1 / beta for
+        a model of velocity data whose E is E_true / beta + c (SymODEN's scale)."""
+        q, v = (torch.tensor(a) for a in self.task.sample_initial(np.random.default_rng(seed), n))
+        _, dE = self.energy_and_dv(q, v)
+        _, b = self.control_gain(q, v)
+        rate = np.einsum("bi,bij->bj", dE, b.numpy())
+        power = np.einsum("bi,bij->bj", v.numpy(), self.sys.input_matrix(q.numpy()))
+        return float((rate * power).sum() / (power * power).sum())
+
     def energy_up(self) -> float:
         """The energy at rest upright, J: the swing-up's target."""
         q = torch.tensor(self.q_up[None], dtype=torch.float64)

@@ -21,8 +21,12 @@ is the truth):
   a2 = -(q2dot + k_p q2 + k_E Et hbar) / (k_d + k_E Et Mbar), dW/dt = -q2dot^2 (measured: slower,
   no swing-up in 20 s at the gains tried).
 
-A learned energy is the true one times 1 / beta (velocity data) plus an offset: the offset
-cancels in E - E_up, and k_E acts as k_E / beta, which the saturation mostly hides.
+A learned energy is the true one times 1 / beta (velocity data) plus an offset. The offset
+cancels in E - E_up, but the scale does not: the pumps carry E twice (E - E_up and dEdot/du), so
+in the model's own units they act 1 / beta^2 as hard (measured: a SymODEN acrobot with beta =
+12.8 stayed within 0.06 rad of hanging for 20 s). The pump therefore puts E back in joules with
+the model's own `ControlModel.energy_unit` s (its input's power against the actuator's, no
+truth): E / s, 1 for the truth.
 
 The catch: LQR (python-control's `lqr`) on the model's linearization about upright
 (`ControlModel.linearize`), with the Lyapunov function e^T S e of its Riccati solution S. Switching
@@ -134,7 +138,8 @@ class EnergyPump:
         cm.require(self.needs, "energy swing-up")
         self.cm, self.gains = cm, {**PUMP_GAINS[cm.domain], **gains}
         self.u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (cm.nu,)).copy()
-        self.E_up = cm.energy_up()
+        self.s = cm.energy_unit()
+        self.E_up = cm.energy_up() / self.s
 
     def control(self, q, v):
         qt, vt = _t(q), _t(v)
@@ -143,12 +148,9 @@ class EnergyPump:
         return np.clip(u, -self.u_max, self.u_max)
 
     def _energy_and_dv(self, q, v):
-        """E (B,) and dE/dv (B, nq) by autograd."""
-        v = v.clone().requires_grad_(True)
-        with torch.enable_grad():
-            E = self.cm.energy(q, v)
-            dE, = torch.autograd.grad(E.sum(), v)
-        return E.detach().numpy(), dE.numpy()
+        """E (B,) and dE/dv (B, nq) in joules (the model's, over its unit s)."""
+        E, dE = self.cm.energy_and_dv(q, v)
+        return E / self.s, dE / self.s
 
     def _pendulum(self, q, v, a0, b):
         E, dE = self._energy_and_dv(q, v)
@@ -164,7 +166,7 @@ class EnergyPump:
         E_p, dE = self._energy_and_dv(q, v_pole)
         q_up = q.clone()
         q_up[:, 1] = 0.0
-        E_up = self.cm.energy(q_up, torch.zeros_like(v)).detach().numpy()
+        E_up = self.cm.energy(q_up, torch.zeros_like(v)).detach().numpy() / self.s
         # d(phi'')/d(x'') through the field, so dE_p/dt per unit cart acceleration:
         rate = dE[:, 1] * b[:, 1, 0] / b[:, 0, 0]
         x, xdot = q[:, 0].numpy(), v[:, 0].numpy()
