@@ -97,6 +97,21 @@ def test_video_grid_has_one_tile_per_attempt(tmp_path):
     assert np.abs(left - right).mean() > 0.1            # two attempts, two pictures
 
 
+def test_the_fully_actuated_models_are_found_after_the_store(tmp_path):
+    # the benchmark's own seed-0 runs of the tasks the store does not train; a given run
+    # replaces one, a run of another seed is no reference
+    fa = _fake_run(tmp_path / "fa", "symoden", CHECKPOINT)
+    _fake_run(tmp_path / "fa", "naive", CHECKPOINT, seed=1)
+    found = bench.find_models(store=None, fully_actuated=tmp_path / "fa" / "runs")
+    assert list(found) == [("pendulum-embed", "symoden")]
+    assert found["pendulum-embed", "symoden"].path == fa and found[
+        "pendulum-embed", "symoden"].reference
+    given = _fake_run(tmp_path / "given", "symoden", CHECKPOINT)
+    found = bench.find_models(store=None, runs=[given], fully_actuated=tmp_path / "fa" / "runs")
+    assert found["pendulum-embed", "symoden"].path == given
+    assert not found["pendulum-embed", "symoden"].reference
+
+
 def test_command_line_writes_results_and_report(tmp_path, capsys):
     results = tmp_path / "store"
     _fake_run(results, "symoden", CHECKPOINT)

@@ -58,6 +58,10 @@ N_DEFAULT = 20
 """Initial states per cell (seeds 0 ... N - 1)."""
 
 REFERENCE_STORE = "docs/results/paper"
+FULLY_ACTUATED_MODELS = "docs/results/control-models"
+"""Training run folders (seed 0) of the tasks the paper's table does not train, the
+fully-actuated cartpole-fa and acrobot-fa, trained for this benchmark at the budgets its README
+states: found after the store's runs, before any given runs."""
 """The paper-settings store whose seed-0 runs are the reference models."""
 
 ROW_KEYS = ("scenario", "family", "controller", "model_run", "n", "successes", "success_ci",
@@ -161,11 +165,11 @@ class ModelRun:
         return load_run(self.path).model
 
 
-def find_models(store=REFERENCE_STORE, runs=()) -> dict:
+def find_models(store=REFERENCE_STORE, runs=(), fully_actuated=FULLY_ACTUATED_MODELS) -> dict:
     """(task, family) -> ModelRun: the finished seed-0 runs of the results store ``store`` (as
-    `symoden_bench.store.read_run` reads them: a damaged or mismatched run is passed over), then
-    the training run folders ``runs`` (not reference models; they replace the store's of the
-    same cell)."""
+    `symoden_bench.store.read_run` reads them: a damaged or mismatched run is passed over), the
+    seed-0 training run folders in ``fully_actuated`` (reference models too), then the training
+    run folders ``runs`` (not reference models; they replace the others of the same cell)."""
     from symoden_bench import store as _store
     found = {}
 
@@ -179,6 +183,11 @@ def find_models(store=REFERENCE_STORE, runs=()) -> dict:
         for d in _store.run_dirs(store):
             rec = _store.read_run(d)
             add(d, rec.config, rec.status == "finished", True)
+    if fully_actuated is not None and Path(fully_actuated).is_dir():
+        for d in sorted(Path(fully_actuated).iterdir()):
+            if (d / "config.json").exists():
+                add(d, _store.read_json(d / "config.json") or {},
+                    _store.training_status(d) == "finished", True)
     for d in runs:
         d = Path(d)
         if not (d / "config.json").exists():
@@ -423,7 +432,8 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
                 if fam != "truth" and mr is None:
                     skipped.append({**cell, "why": "missing", "reason":
                                     f"no finished seed-0 {fam} model of task {s.model_task} in "
-                                    f"{store}" + (" or the given runs" if runs else "")})
+                                    f"{store}, {FULLY_ACTUATED_MODELS}"
+                                    + (" or the given runs" if runs else "")})
                     continue
                 needs = set(CONTROLLERS[c].needs)
                 if fam != "truth":
