@@ -161,3 +161,15 @@ def test_record_writes_a_runs_control_result_in_one_call(tmp_path):
     control.record_error(tmp_path, "pendulum-swingup", FloatingPointError("diverged at step 3"))
     assert json.loads(store.control_json(tmp_path, "pendulum-swingup").read_text()) == {
         "success": False, "error": "FloatingPointError: diverged at step 3"}
+
+
+def test_the_committed_fully_actuated_cartpole_symoden_brings_the_true_cartpole_upright():
+    # the control benchmark's task 5 model (docs/results/control-models) under the scenario's own
+    # law, K_d = 2 on dq/dt (its beta, 0.97, makes that 1.94 in true units): from
+    # (x, phi) = (1 m, 2 rad) to upright with the cart at the centre, as the analytic law does
+    model = models.load(Path(__file__).parents[1] / "docs" / "results" / "control-models"
+                        / "cartpole-fa-symoden" / "model.pt")
+    run = control.run_scenario("cartpole-fa-upright", model=model)
+    truth = control.run_scenario("cartpole-fa-upright")
+    assert run.summary["success"], run.summary
+    assert run.summary["time_to_target_s"] < truth.summary["time_to_target_s"] + 1.0  # 3.92, 4.4
