@@ -100,22 +100,31 @@ def page(out, results: dict, cells: dict) -> Path:
 
 
 def success_figure(rows, path) -> Path:
-    """Success rate per cell with its 95% Wilson interval, one panel per scenario."""
+    """Success rate per cell with its 95% Wilson interval, one panel per scenario (three to a
+    row), one horizontal bar per (family, controller), the truth's grey."""
     from symoden_bench.plots import _pyplot
     plt = _pyplot()
     scen = list(dict.fromkeys(r["scenario"] for r in rows))
-    fig, axes = plt.subplots(1, len(scen), figsize=(3.2 * len(scen) + 1, 3.4), squeeze=False,
-                             constrained_layout=True)
-    for ax, name in zip(axes[0], scen):
-        group = [r for r in rows if r["scenario"] == name]
+    groups = [[r for r in rows if r["scenario"] == name] for name in scen]
+    ncols = min(3, len(scen))
+    nrows = math.ceil(len(scen) / ncols)
+    bars = [max(len(g) for g in groups[i * ncols:(i + 1) * ncols]) for i in range(nrows)]
+    fig, axes = plt.subplots(nrows, ncols, squeeze=False, constrained_layout=True,
+                             figsize=(4.2 * ncols, sum(0.28 * b + 0.9 for b in bars)),
+                             gridspec_kw={"height_ratios": [0.28 * b + 0.9 for b in bars]})
+    for ax in axes.flat[len(scen):]:
+        ax.set_visible(False)
+    for k, (ax, name, group) in enumerate(zip(axes.flat, scen, groups)):
         rate = np.array([r["successes"] / r["n"] for r in group])
         lo = rate - np.array([r["success_ci"][0] for r in group])
         hi = np.array([r["success_ci"][1] for r in group]) - rate
-        ax.bar(range(len(group)), rate, yerr=[lo, hi], capsize=3, ecolor="C3",
-               color=["0.45" if r["family"] == "truth" else "C0" for r in group])
-        ax.set_xticks(range(len(group)), [f"{r['family']}\n{r['controller']}" for r in group],
-                      fontsize=7, rotation=30)
-        ax.set(ylim=(0, 1.05), title=name, ylabel="success rate")
+        y = np.arange(len(group))
+        ax.barh(y, rate, xerr=[lo, hi], capsize=2, ecolor="C3", height=0.7,
+                color=["0.45" if r["family"] == "truth" else "C0" for r in group])
+        ax.set_yticks(y, [f"{r['family']} / {r['controller']}" for r in group], fontsize=7)
+        ax.set(xlim=(0, 1.05), ylim=(bars[k // ncols] - 0.5, -0.5), title=name,
+               xlabel="success rate")
+        ax.title.set_fontsize(9)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
