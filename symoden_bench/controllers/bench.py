@@ -17,7 +17,8 @@ succeeded), the controller's wall time per control step, and the model's one-ste
 error along the executed path, with where that path leaves the training data (`path_error`).
 
 Models: the seed-0 run of each (task, family) in a results store (the paper-settings store
-``docs/results/paper`` by default), or run folders given explicitly; a cell whose model is
+``docs/results/paper`` by default), the fully-actuated tasks' in ``docs/results/control-models``
+(`FULLY_ACTUATED_MODELS`), or run folders given explicitly; a cell whose model is
 absent is reported missing, one whose family lacks what the controller needs is refused (one
 line, before any step).
 """
@@ -58,11 +59,12 @@ N_DEFAULT = 20
 """Initial states per cell (seeds 0 ... N - 1)."""
 
 REFERENCE_STORE = "docs/results/paper"
+"""The paper-settings store whose seed-0 runs are the reference models."""
+
 FULLY_ACTUATED_MODELS = "docs/results/control-models"
 """Training run folders (seed 0) of the tasks the paper's table does not train, the
-fully-actuated cartpole-fa and acrobot-fa, trained for this benchmark at the budgets its README
-states: found after the store's runs, before any given runs."""
-"""The paper-settings store whose seed-0 runs are the reference models."""
+fully-actuated cartpole-fa and acrobot-fa, trained for this benchmark at the budgets that
+docs/results/README.md states: found after the store's runs, before any given runs."""
 
 ROW_KEYS = ("scenario", "family", "controller", "model_run", "n", "successes", "success_ci",
             "median_time_to_target_s", "median_peak_abs_u", "median_effort", "ms_per_step")
