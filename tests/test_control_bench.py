@@ -173,6 +173,31 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
     assert sorted(f.name for f in first.glob("path-*.png")) == sorted(figures)
 
 
+def test_a_merge_redraws_only_the_scenarios_whose_cells_changed(tmp_path, monkeypatch):
+    # a video grid takes minutes at the benchmark's size: merging cells of one scenario into
+    # the committed folder must leave the other scenarios' figures and videos as they are
+    other = dataclasses.replace(SHORT, name="short-2")
+    monkeypatch.setitem(bench.SCENARIOS, "short", SHORT)
+    monkeypatch.setitem(bench.SCENARIOS, "short-2", other)
+    kw = dict(families=["truth"], n=1, store=None)
+    a, b, c = (tmp_path / x for x in "abc")
+    bench.run(["short"], controllers=["swingup-lqr"], out=a, **kw)
+    bench.run(["short-2"], controllers=["swingup-lqr"], out=b, **kw)
+    bench.run(["short"], controllers=["mppi-lqr"], out=c, **kw)
+    stamp = {f: (a / f).stat().st_mtime_ns for f in ("video-short.mp4", "path-short.png")}
+    bench.merge([a, b], a)
+    assert {f: (a / f).stat().st_mtime_ns for f in stamp} == stamp      # untouched
+    videos = json.loads((a / "cells.json").read_text())["videos"]
+    assert videos == {"short": ["video-short.mp4"], "short-2": ["video-short-2.mp4"]}
+    assert (a / "video-short-2.mp4").stat().st_size > 0
+    # a new cell of "short": its video is drawn anew, one tile per cell
+    bench.merge([a, c], a)
+    assert (a / "video-short.mp4").stat().st_mtime_ns != stamp["video-short.mp4"]
+    assert iio.imread(a / "video-short.mp4", index=None).shape[2] == 2 * bench_report.TILE[0]
+    assert {r["scenario"] for r in json.loads((a / "results.json").read_text())["rows"]} == {
+        "short", "short-2"}
+
+
 def test_traces_round_trip_and_a_damaged_file_is_one_line(tmp_path):
     cell = bench.run_cell(SHORT, "truth", "swingup-lqr", n=2,
                           support=bench.TrainingSupport("pendulum-embed"))

@@ -638,7 +638,8 @@ def merge(sources, out, drop=(), video: bool = True) -> list[dict]:
     its cells, drawn anew from the traces. A scenario with a cell from a folder without traces
     (written before they were kept) keeps instead every source's figures and videos of it, each
     under its own name. ``drop``: (source index, scenario, family, controller) cells left out.
-    ``out`` may be one of the sources. Returns the rows."""
+    ``out`` may be one of the sources; a scenario whose cells all come from it unchanged keeps
+    its figure and video as they are (a video grid takes minutes to draw). Returns the rows."""
     import tempfile
 
     from symoden_bench.controllers import bench_report
@@ -647,9 +648,14 @@ def merge(sources, out, drop=(), video: bool = True) -> list[dict]:
     out = Path(out)
     drop = {tuple(d) for d in drop}
     cells, details, not_run, copies = {}, None, [], {}
+    origin, before = {}, None               # key -> source index; out's own cells and assets
     for i, src in enumerate(map(Path, sources)):
         r = json.loads((src / "results.json").read_text())
         d = json.loads((src / "cells.json").read_text())
+        if before is None and src.resolve() == out.resolve():
+            before = {"index": i, "keys": {(w["scenario"], w["family"], w["controller"])
+                                           for w in r["rows"]},
+                      "figures": d.get("figures", {}), "videos": d.get("videos", {})}
         if details is None:
             details = {**d, "scenarios": {}}
         elif d["n"] != details["n"] or d["success_rule"] != details["success_rule"]:
@@ -662,6 +668,7 @@ def merge(sources, out, drop=(), video: bool = True) -> list[dict]:
             key = (row["scenario"], row["family"], row["controller"])
             if (i, *key) not in drop:
                 cells[key] = (row, cell, traces.get(key))
+                origin[key] = i
         not_run += d["not_run"]
         details["scenarios"].update(d["scenarios"])
         for name in d["scenarios"]:
@@ -681,6 +688,7 @@ def merge(sources, out, drop=(), video: bool = True) -> list[dict]:
         if key not in cells and (key not in kept or c["why"] == "refused"):
             kept[key] = c
     details["not_run"] = list(kept.values())
+    unchanged = _unchanged_assets(out, keys, origin, before, video)
     with tempfile.TemporaryDirectory() as tmp:  # the sources' files, before out is rewritten
         staged = {}
         for name, files in copies.items():
@@ -689,15 +697,21 @@ def merge(sources, out, drop=(), video: bool = True) -> list[dict]:
                 shutil.copy2(f, copy)
                 staged.setdefault(name, []).append((kind, f.name, copy))
         out.mkdir(parents=True, exist_ok=True)
+        kept_files = {f for assets in unchanged.values() for files in assets.values()
+                      for f in files}
         for f in [*out.glob("path-*.png"), *out.glob("video-*.mp4")]:
-            f.unlink()
+            if f.name not in kept_files:
+                f.unlink()
         traces = [cells[k][2] for k in keys]
-        drawn = [n for n in dict.fromkeys(k[0] for k in keys)
-                 if all(cells[k][2] is not None for k in keys if k[0] == n)]
+        drawn = [n for n in dict.fromkeys(k[0] for k in keys) if n not in unchanged
+                 and all(cells[k][2] is not None for k in keys if k[0] == n)]
         details["figures"], details["videos"] = bench_report.assets(
             out, [t for t in traces if t is not None and t.scenario in drawn], video=video)
+        for name, assets in unchanged.items():
+            details["figures"][name], details["videos"][name] = assets["figures"], \
+                assets["videos"]
         save_traces(out / TRACES, [t for t in traces if t is not None])
-        for name in [n for n in details["scenarios"] if n not in drawn]:
+        for name in [n for n in details["scenarios"] if n not in drawn and n not in unchanged]:
             for kind, fname, f in staged.get(name, []):
                 taken = {g for v in (*details["figures"].values(), *details["videos"].values())
                          for g in v}
@@ -713,6 +727,29 @@ def merge(sources, out, drop=(), video: bool = True) -> list[dict]:
     write_json(out / "cells.json", details)
     bench_report.page(out, {"rows": rows}, details)
     return rows
+
+
+def _unchanged_assets(out: Path, keys, origin: dict, before: dict | None, video: bool) -> dict:
+    """scenario -> {"figures": [...], "videos": [...]}: the scenarios of a merge into ``out`` whose
+    cells are exactly out's own (none dropped, none added or replaced by another source), with
+    their files still in ``out``: their figure and video need no redrawing. A video entry that
+    is a note rather than a file (drawn with --no-video) is redrawn when ``video`` asks."""
+    if before is None:
+        return {}
+    found = {}
+    for name in dict.fromkeys(k[0] for k in keys):
+        ks = {k for k in keys if k[0] == name}
+        if ks != {k for k in before["keys"] if k[0] == name} or any(
+                origin[k] != before["index"] for k in ks):
+            continue
+        figures = _as_list(before["figures"].get(name, []))
+        videos = _as_list(before["videos"].get(name, []))
+        if not figures or not all((out / f).is_file() for f in figures):
+            continue
+        if video and not (videos and all((out / f).is_file() for f in videos)):
+            continue
+        found[name] = {"figures": figures, "videos": videos}
+    return found
 
 
 def _as_list(v) -> list:
