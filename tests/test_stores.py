@@ -13,11 +13,11 @@ from symoden_bench import models, report, store, sweep
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results"
 # store -> (preset, overrides); the paper store holds seed 0 of the appendix table
-STORES = {"paper": ("paper", ["sweep.seeds=[0]"]), "hnn": ("hnn", []),
+STORES = {"paper": ("paper", ["sweep.seeds=[0]"]), "tau": ("tau", []), "hnn": ("hnn", []),
           "hnn-wd0": ("hnn", ["train.weight_decay=0"])}
 # while the campaign runs, a store may still lack runs; strict: a store that becomes complete
 # fails here until its entry is removed
-IN_PROGRESS = {"paper"}
+IN_PROGRESS = {"paper", "tau"}
 
 
 def _preset(name):
