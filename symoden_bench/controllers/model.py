@@ -146,8 +146,8 @@ class ControlModel:
         q, v = (torch.tensor(a) for a in self.task.sample_initial(np.random.default_rng(seed), n))
         _, dE = self.energy_and_dv(q, v)
         _, b = self.control_gain(q, v)
-        rate = np.einsum("bi,bij->bj", dE, b.numpy())
-        power = np.einsum("bi,bij->bj", v.numpy(), self.sys.input_matrix(q.numpy()))
+        rate = power_per_u(dE, b.numpy())
+        power = power_per_u(v.numpy(), self.sys.input_matrix(q.numpy()))
         return float((rate * power).sum() / (power * power).sum())
 
     def energy_up(self) -> float:
@@ -192,6 +192,12 @@ class ControlModel:
 
     def observe(self, q, v):
         return self.task.observe(q, v)
+
+
+def power_per_u(dE_dv, b):
+    """dE/dt per unit u (B, nu), in E's units per s per u: dE/dv (B, nq) . d(dv/dt)/du
+    (B, nq, nu), numpy; with dE/dv = dq/dt and b = g, the actuator's power g^T dq/dt."""
+    return np.einsum("bi,bij->bj", dE_dv, b)
 
 
 def _jacobian(f, args):

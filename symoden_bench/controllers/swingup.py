@@ -41,7 +41,7 @@ import control as ct
 import numpy as np
 import torch
 
-from symoden_bench.controllers.model import ControlModel, wrap
+from symoden_bench.controllers.model import ControlModel, power_per_u, wrap
 
 LQR_WEIGHTS = {
     # (Q diagonal over (dq, v), R diagonal over u); see `LQR`
@@ -154,7 +154,7 @@ class EnergyPump:
 
     def _pendulum(self, q, v, a0, b):
         E, dE = self._energy_and_dv(q, v)
-        rate = np.einsum("bi,bij->bj", dE, b)             # dEdot/du = dE/dv . d(dv/dt)/du
+        rate = power_per_u(dE, b)                          # dEdot/du
         # saturated smoothly: u_max tanh(k_E (E_up - E) rate / u_max)
         return self.u_max * np.tanh(self.gains["k_E"] * (self.E_up - E)[:, None] * rate
                                     / self.u_max)
@@ -187,7 +187,7 @@ class EnergyPump:
             return (Mbar * a2 + hbar)[:, None]
         # PFL posture loop on the elbow plus the energy pump -k_E Et dEdot/du, dEdot/du the
         # model's (dE/dv . d(dv/dt)/du; q2dot for the true acrobot)
-        rate = np.einsum("bi,bi->b", dE, b[:, :, 0])
+        rate = power_per_u(dE, b)[:, 0]
         a2 = -g["k_p"] * q2 - g["k_d"] * q2dot
         return (Mbar * a2 + hbar - g["k_E"] * Et * rate)[:, None]
 
