@@ -87,6 +87,15 @@ def test_refused_before_any_step_with_one_line():
         bench.run_cell("pendulum-swingup", "truth", "mppi-lqr", n=2)
 
 
+def test_a_family_without_energy_is_refused_with_or_without_a_model(tmp_path):
+    # a missing model must not hide that the family could never run the controller
+    todo, skipped = bench.plan(["cartpole-swingup"], ["geometric", "symoden"], ["swingup-lqr"],
+                               store=tmp_path / "empty")
+    assert todo == []
+    why = {c["family"]: c["why"] for c in skipped}
+    assert why == {"geometric": "refused", "symoden": "missing"}
+
+
 def test_video_grid_has_one_tile_per_attempt(tmp_path):
     cells = [bench.run_cell(SHORT, "truth", c, n=1) for c in ("swingup-lqr", "mppi-lqr")]
     path = bench_report.grid_video([c.trace() for c in cells], tmp_path / "grid.mp4")
@@ -116,10 +125,10 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
     results = tmp_path / "store"
     _fake_run(results, "symoden", CHECKPOINT)
     _fake_run(results, "naive", models.build("naive", tasks.get("pendulum-embed"), hidden=(8,)))
-    _fake_run(results, "geometric", CHECKPOINT, seed=1)         # not seed 0: not a reference
+    _fake_run(results, "unstructured", CHECKPOINT, seed=1)      # not seed 0: not a reference
     out = tmp_path / "out"
     rc = main(["control-bench", "--scenarios", "pendulum-swingup-u2", "--families", "truth",
-               "symoden,naive,geometric", "--controllers", "swingup-lqr", "--n", "2",
+               "symoden,naive,unstructured", "--controllers", "swingup-lqr", "--n", "2",
                "--store", str(results), "--no-video", "--out", str(out)])
     assert rc == 0
     rows = json.loads((out / "results.json").read_text())["rows"]
@@ -128,9 +137,9 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
     assert all(tuple(r) == bench.ROW_KEYS for r in rows)
     assert rows[1]["model_run"].endswith("pendulum-embed.symoden.s0")
     not_run = {c["family"]: c for c in json.loads((out / "cells.json").read_text())["not_run"]}
-    assert not_run["naive"]["why"] == "refused" and not_run["geometric"]["why"] == "missing"
+    assert not_run["naive"]["why"] == "refused" and not_run["unstructured"]["why"] == "missing"
     err = capsys.readouterr().err
-    assert "naive / swingup-lqr: refused" in err and "geometric / swingup-lqr: missing" in err
+    assert "naive / swingup-lqr: refused" in err and "unstructured / swingup-lqr: missing" in err
     report = (out / "report.md").read_text()
     assert "| pendulum-swingup-u2 | symoden | swingup-lqr | 2/2 |" in report
     assert (out / "success.png").stat().st_size > 0
@@ -145,7 +154,7 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
         ("truth", "swingup-lqr"), ("naive", "mppi-lqr"), ("symoden", "swingup-lqr")]
     cells = json.loads((tmp_path / "merged" / "cells.json").read_text())
     assert len(cells["cells"]) == 3 and {c["family"] for c in cells["not_run"]} == {
-        "naive", "geometric"}
+        "naive", "unstructured"}
     assert "| pendulum-swingup-u2 | naive | mppi-lqr | " in (
         tmp_path / "merged" / "report.md").read_text()
     # one figure of the scenario, drawn anew from the sources' traces with every cell

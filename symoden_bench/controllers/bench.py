@@ -431,21 +431,20 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
             mr = None if fam == "truth" else found.get((s.model_task, fam))
             for c in ctrls:
                 cell = {"scenario": sname, "family": fam, "controller": c}
-                if fam != "truth" and mr is None:
+                # a refusal is a property of the family, so it holds with or without a model
+                lacks = (set() if fam == "truth" else
+                         set(CONTROLLERS[c].needs) - capabilities_of(models.get(fam).exposes))
+                if lacks:
+                    skipped.append({**cell, "why": "refused", "reason":
+                                    f"{c} needs {' and '.join(sorted(lacks))}, which the "
+                                    f"{fam} family does not learn"})
+                elif fam != "truth" and mr is None:
                     skipped.append({**cell, "why": "missing", "reason":
                                     f"no finished seed-0 {fam} model of task {s.model_task} in "
                                     f"{store}, {FULLY_ACTUATED_MODELS}"
                                     + (" or the given runs" if runs else "")})
-                    continue
-                needs = set(CONTROLLERS[c].needs)
-                if fam != "truth":
-                    lacks = needs - capabilities_of(models.get(fam).exposes)
-                    if lacks:
-                        skipped.append({**cell, "why": "refused", "reason":
-                                        f"{c} needs {' and '.join(sorted(lacks))}, which the "
-                                        f"{fam} family does not learn"})
-                        continue
-                todo.append((s, fam, c, mr))
+                else:
+                    todo.append((s, fam, c, mr))
     return todo, skipped
 
 
