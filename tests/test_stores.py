@@ -17,7 +17,7 @@ STORES = {"paper": ("paper", ["sweep.seeds=[0]"]), "tau": ("tau", []), "hnn": ("
           "hnn-wd0": ("hnn", ["train.weight_decay=0"])}
 # while the campaign runs, a store may still lack runs; strict: a store that becomes complete
 # fails here until its entry is removed
-IN_PROGRESS = {"paper", "tau"}
+IN_PROGRESS = {"paper"}
 
 
 def _preset(name):
