@@ -15,9 +15,6 @@ RESULTS = ROOT / "docs" / "results"
 # store -> (preset, overrides); the paper store holds seed 0 of the appendix table
 STORES = {"paper": ("paper", ["sweep.seeds=[0]"]), "tau": ("tau", []), "hnn": ("hnn", []),
           "hnn-wd0": ("hnn", ["train.weight_decay=0"])}
-# while the campaign runs, a store may still lack runs; strict: a store that becomes complete
-# fails here until its entry is removed
-IN_PROGRESS = {"paper"}
 
 
 def _preset(name):
@@ -41,9 +38,7 @@ def test_a_committed_store_holds_only_its_presets_runs_with_their_models(name):
         assert all(p.dtype == torch.float32 for p in model.parameters())
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(
-    strict=True, reason="the reference campaign has not finished this store")) if n in
-    IN_PROGRESS else n for n in STORES])
+@pytest.mark.parametrize("name", STORES)
 def test_a_committed_store_is_complete(name):
     c = store.check(RESULTS / name, _preset(name))
     assert c.complete, f"missing {c.missing}, unfinished {c.unfinished}"
