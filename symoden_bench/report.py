@@ -132,6 +132,11 @@ def _ratio(ours, ref) -> float | None:
     return ours / ref
 
 
+def _fmt_s(x) -> str:
+    """Seconds, to the second."""
+    return "-" if x is None or not math.isfinite(x) else f"{x:.0f}"
+
+
 def _fmt_ratio(r) -> str:
     if r is None:
         return "-"
@@ -490,12 +495,13 @@ def write(store, out_dir=None) -> Path:
             f"{r['family']} n_train {r['n_train']}, tau {r['tau']}, {r['updates']} updates, "
             f"{r['seeds']} seed(s), {r['n_params']} parameters" if r["status"] == "finished"
             else f"{r['family']} {r['status']}" for r in rs))
-    run_headers = ["run", "status", "wall time (s)", "device", "threads", "updates",
-                   "peak memory (MiB)", "reason"]
-    run_rows = [[r["id"], r["status"], _fmt(r["wall_s"]), r["device"] or "-", r["threads"] or "-",
-                 r["updates"] or "-", _fmt(r["peak_rss_MiB"]), r["reason"][:160]]
-                for r in records]
-    run_marks = [[None, None if r["status"] == "finished" else "bad"] + [None] * 6
+    # a run resumed from its checkpoints trains over several sittings; wall_s is the last one's
+    run_headers = ["run", "status", "training time (s)", "last sitting (s)", "device", "threads",
+                   "updates", "peak memory (MiB)", "reason"]
+    run_rows = [[r["id"], r["status"], _fmt_s(r["train_wall_s"]), _fmt_s(r["wall_s"]),
+                 r["device"] or "-", r["threads"] or "-", r["updates"] or "-",
+                 _fmt(r["peak_rss_MiB"]), r["reason"][:160]] for r in records]
+    run_marks = [[None, None if r["status"] == "finished" else "bad"] + [None] * 7
                  for r in records]
     dep = prov.get("dependencies", {})
     mach = prov.get("machine", {})
