@@ -22,7 +22,7 @@ import html
 import math
 import os
 import re
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -130,6 +130,20 @@ def _ratio(ours, ref) -> float | None:
     if ours is None or not ref or not math.isfinite(ours):
         return None
     return ours / ref
+
+
+def _machine(m: dict) -> str:
+    return f"{m.get('cpu')}, {m.get('cores')} cores, {m.get('platform')}"
+
+
+def _commit(c: dict) -> str:
+    return (f"symoden-bench {c.get('symoden_bench')}, commit {c.get('git_commit')}"
+            + (" (dirty tree)" if c.get("git_dirty") else ""))
+
+
+def _counted(c: Counter) -> str:
+    """'a (3 runs); b (1 run)', most runs first; '-' for none."""
+    return "; ".join(f"{k} ({n} run{'s' if n > 1 else ''})" for k, n in c.most_common()) or "-"
 
 
 def _fmt_s(x) -> str:
@@ -458,8 +472,10 @@ def write(store, out_dir=None) -> Path:
         figures.insert(0, ("Ours against the paper's, every cell of the appendix table (log-log; "
                            "below the diagonal ours is lower)",
                            plots.paper_figure(scored, out / "figures" / "vs-paper.png")))
-    prov = next((store_.read_json(store / "runs" / r["id"] / "provenance.json") for r in records
-                 if (store / "runs" / r["id"] / "provenance.json").exists()), None) or {}
+    # each run's provenance is its last sitting's: runs resumed elsewhere name another machine
+    provs = {r["id"]: store_.read_json(store / "runs" / r["id"] / "provenance.json") or {}
+             for r in records}
+    prov = next((p for p in provs.values() if p), {})
     info = store_.info(store)
 
     # every number, machine-readable
@@ -496,16 +512,17 @@ def write(store, out_dir=None) -> Path:
             f"{r['seeds']} seed(s), {r['n_params']} parameters" if r["status"] == "finished"
             else f"{r['family']} {r['status']}" for r in rs))
     # a run resumed from its checkpoints trains over several sittings; wall_s is the last one's
-    run_headers = ["run", "status", "training time (s)", "last sitting (s)", "device", "threads",
-                   "updates", "peak memory (MiB)", "reason"]
+    run_headers = ["run", "status", "training time (s)", "last sitting (s)", "machine", "device",
+                   "threads", "updates", "peak memory (MiB)", "reason"]
     run_rows = [[r["id"], r["status"], _fmt_s(r["train_wall_s"]), _fmt_s(r["wall_s"]),
-                 r["device"] or "-", r["threads"] or "-", r["updates"] or "-",
-                 _fmt(r["peak_rss_MiB"]), r["reason"][:160]] for r in records]
-    run_marks = [[None, None if r["status"] == "finished" else "bad"] + [None] * 7
+                 provs[r["id"]].get("machine", {}).get("cpu") or "-", r["device"] or "-",
+                 r["threads"] or "-", r["updates"] or "-", _fmt(r["peak_rss_MiB"]),
+                 r["reason"][:160]] for r in records]
+    run_marks = [[None, None if r["status"] == "finished" else "bad"] + [None] * 8
                  for r in records]
     dep = prov.get("dependencies", {})
-    mach = prov.get("machine", {})
-    code = prov.get("code", {})
+    machines = Counter(_machine(p["machine"]) for p in provs.values() if p.get("machine"))
+    commits = Counter(_commit(p["code"]) for p in provs.values() if p.get("code"))
     from symoden_bench import control    # here, not at the top: it imports torch
     c_headers = ["scenario", "controller from", "damping", "success", "time to target (s)",
                  "peak |u|", "effort", "video", "note"]
@@ -536,10 +553,8 @@ def write(store, out_dir=None) -> Path:
         sections.append(("p", "No finished runs to plot."))
     sections += [("h2", "Runs"), ("table", (run_headers, run_rows, run_marks)),
                  ("h2", "Provenance"),
-                 ("p", f"Code: symoden-bench {code.get('symoden_bench')}, commit "
-                       f"{code.get('git_commit')}{' (dirty tree)' if code.get('git_dirty') else ''}."
-                       f" Machine: {mach.get('cpu')}, {mach.get('cores')} cores, "
-                       f"{mach.get('platform')}."),
+                 ("p", f"Code: {_counted(commits)}. Machine of each run's last sitting: "
+                       f"{_counted(machines)}. Dependencies (of the first run):"),
                  ("table", (["package", "version"], [[k, v] for k, v in dep.items()], None))]
     (out / "report.md").write_text(_markdown(sections, store, out))
     (out / "report.html").write_text(_html(sections, store))

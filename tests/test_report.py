@@ -125,6 +125,33 @@ def test_cells_without_a_finished_run_say_why_and_the_rest_is_written(store, tmp
         assert f"| {status} |" in md.split("## The appendix table")[1].split("## ")[0]
 
 
+def test_runs_resumed_on_another_machine_are_named_with_theirs(store, tmp_path):
+    """A store whose runs' last sittings were on two processors: the report named the first
+    run's for all of them; each run's row, and the provenance, name both."""
+    s = tmp_path / "s"
+    shutil.copytree(store, s)
+    moved = sorted(d for d in (s / "runs").iterdir() if (d / "provenance.json").exists())[0]
+    prov = json.loads((moved / "provenance.json").read_text())
+    here = prov["machine"]["cpu"]
+    prov["machine"]["cpu"] = "Other CPU"
+    (moved / "provenance.json").write_text(json.dumps(prov))
+    result = json.loads((moved / "result.json").read_text())
+    if "provenance.json" in result.get("files", {}):
+        result["files"]["provenance.json"] = file_sha256(moved / "provenance.json")
+        (moved / "result.json").write_text(json.dumps(result))
+    md = (report.write(s) / "report.md").read_text()
+    runs = md.split("## Runs")[1].split("## ")[0]
+    rows = {r.split(" | ")[0].strip("| "): r for r in runs.splitlines() if r.startswith("| ")}
+    assert "| Other CPU |" in rows[moved.name]
+    others = [r for k, r in rows.items()
+              if k != moved.name and (s / "runs" / k / "provenance.json").exists()]
+    assert others and all(f"| {here} |" in r for r in others)
+    n = sum(1 for d in (s / "runs").iterdir() if (d / "provenance.json").exists())
+    provenance = md.split("## Provenance")[1]
+    assert f"Other CPU, {prov['machine']['cores']} cores" in provenance and "(1 run)" in provenance
+    assert f"{here}, " in provenance and f"({n - 1} runs)" in provenance
+
+
 def _no_constants(name):
     raise ValueError(f"not strict JSON: {name}")
 
