@@ -1,6 +1,7 @@
-"""The committed reference stores (docs/results/paper, tau, hnn, hnn-wd0): each holds exactly its preset's
-runs, each finished run keeps its model and no checkpoint, and the report rebuilt from the store
-has the committed report's tables (and the README the paper store's headline table)."""
+"""The committed reference stores (docs/results/paper, tau, hnn, hnn-wd0): each holds exactly
+its preset's runs, each finished run keeps its model and no checkpoint, and the report rebuilt
+from the store has the committed report's tables (and the README the paper store's headline
+table)."""
 
 import json
 from pathlib import Path
