@@ -52,6 +52,7 @@ def collect(store) -> list[dict]:
                "status": run.status, "reason": run.reason, "wall_s": result.get("wall_s"),
                "peak_rss_MiB": result.get("peak_rss_MiB"),
                "train_wall_s": result.get("train_wall_s")}
+        rec["_provenance"] = run.provenance     # read once; the Runs table and provenance use it
         meta = run.config
         rec.update(updates=meta.get("updates"), n_params=meta.get("n_params"),
                    device=meta.get("device"), threads=meta.get("threads"))
@@ -473,9 +474,8 @@ def write(store, out_dir=None) -> Path:
                            "below the diagonal ours is lower)",
                            plots.paper_figure(scored, out / "figures" / "vs-paper.png")))
     # each run's provenance is its last sitting's: runs resumed elsewhere name another machine
-    provs = {r["id"]: store_.read_json(store / "runs" / r["id"] / "provenance.json") or {}
-             for r in records}
-    prov = next((p for p in provs.values() if p), {})
+    provs = [r.get("_provenance") or {} for r in records]
+    prov = next((p for p in provs if p), {})
     info = store_.info(store)
 
     # every number, machine-readable
@@ -515,14 +515,15 @@ def write(store, out_dir=None) -> Path:
     run_headers = ["run", "status", "training time (s)", "last sitting (s)", "machine", "device",
                    "threads", "updates", "peak memory (MiB)", "reason"]
     run_rows = [[r["id"], r["status"], _fmt_s(r["train_wall_s"]), _fmt_s(r["wall_s"]),
-                 provs[r["id"]].get("machine", {}).get("cpu") or "-", r["device"] or "-",
+                 (r.get("_provenance") or {}).get("machine", {}).get("cpu") or "-",
+                 r["device"] or "-",
                  r["threads"] or "-", r["updates"] or "-", _fmt(r["peak_rss_MiB"]),
                  r["reason"][:160]] for r in records]
     run_marks = [[None, None if r["status"] == "finished" else "bad"] + [None] * 8
                  for r in records]
     dep = prov.get("dependencies", {})
-    machines = Counter(_machine(p["machine"]) for p in provs.values() if p.get("machine"))
-    commits = Counter(_commit(p["code"]) for p in provs.values() if p.get("code"))
+    machines = Counter(_machine(p["machine"]) for p in provs if p.get("machine"))
+    commits = Counter(_commit(p["code"]) for p in provs if p.get("code"))
     from symoden_bench import control    # here, not at the top: it imports torch
     c_headers = ["scenario", "controller from", "damping", "success", "time to target (s)",
                  "peak |u|", "effort", "video", "note"]

@@ -258,7 +258,8 @@ def run_dirs(out) -> list[Path]:
 @dataclass
 class RunRecord:
     """What a run folder holds, read once: ``spec.json``, ``result.json`` (None while the run has
-    none), ``config.json`` (training's record: budget, parameters, device) and, where the run is
+    none), ``config.json`` (training's record: budget, parameters, device), ``provenance.json``
+    (code, machine, dependencies of its last sitting; {} where it has none) and, where the run is
     finished and sound, ``metrics.json``. ``status`` is the run's state for a reader: the
     result's, or ``unfinished``, ``mismatched`` (spec.json is not the run its folder names) or
     ``damaged`` (`run_problem`), with ``reason``."""
@@ -267,6 +268,7 @@ class RunRecord:
     spec: dict
     result: dict | None
     config: dict
+    provenance: dict
     metrics: dict | None
     status: str
     reason: str
@@ -301,7 +303,8 @@ def read_run(run_dir) -> RunRecord:
               f"redo it)", file=sys.stderr)
     metrics = read_json(d / "metrics.json") if status == "finished" else None
     return RunRecord(path=d, spec=spec, result=result, config=read_json(d / "config.json") or {},
-                     metrics=metrics, status=status, reason=reason)
+                     provenance=read_json(d / "provenance.json") or {}, metrics=metrics,
+                     status=status, reason=reason)
 
 
 def external_id(task: str, name: str, n_train: int) -> str:

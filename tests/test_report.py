@@ -105,10 +105,7 @@ def test_cells_without_a_finished_run_say_why_and_the_rest_is_written(store, tmp
     after = before.replace('"energy_drift_unforced": {\n  "mean": ',
                            '"energy_drift_unforced": {\n  "mean": NaN, "x": ', 1)
     assert after != before
-    m.write_text(after)                  # as the run wrote it: its checksum follows
-    result = json.loads((m.parent / "result.json").read_text())
-    result["files"]["metrics.json"] = file_sha256(m)
-    (m.parent / "result.json").write_text(json.dumps(result))
+    _rewrite(m, after)
     out = report.write(s)
     err = capsys.readouterr().err
     assert f"{cut}: metrics.json does not match its SHA-256" in err
@@ -134,11 +131,7 @@ def test_runs_resumed_on_another_machine_are_named_with_theirs(store, tmp_path):
     prov = json.loads((moved / "provenance.json").read_text())
     here = prov["machine"]["cpu"]
     prov["machine"]["cpu"] = "Other CPU"
-    (moved / "provenance.json").write_text(json.dumps(prov))
-    result = json.loads((moved / "result.json").read_text())
-    if "provenance.json" in result.get("files", {}):
-        result["files"]["provenance.json"] = file_sha256(moved / "provenance.json")
-        (moved / "result.json").write_text(json.dumps(result))
+    _rewrite(moved / "provenance.json", json.dumps(prov))
     md = (report.write(s) / "report.md").read_text()
     runs = md.split("## Runs")[1].split("## ")[0]
     rows = {r.split(" | ")[0].strip("| "): r for r in runs.splitlines() if r.startswith("| ")}
@@ -150,6 +143,14 @@ def test_runs_resumed_on_another_machine_are_named_with_theirs(store, tmp_path):
     provenance = md.split("## Provenance")[1]
     assert f"Other CPU, {prov['machine']['cores']} cores" in provenance and "(1 run)" in provenance
     assert f"{here}, " in provenance and f"({n - 1} runs)" in provenance
+
+
+def _rewrite(path, text):
+    """Write ``text`` to a run's file as the run would have: its SHA-256 in result.json follows."""
+    path.write_text(text)
+    result = json.loads((path.parent / "result.json").read_text())
+    result["files"][path.name] = file_sha256(path)
+    (path.parent / "result.json").write_text(json.dumps(result))
 
 
 def _no_constants(name):
