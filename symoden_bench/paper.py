@@ -22,12 +22,25 @@ WIDTHS = {
     "hnn": {"hidden": {1: (400, 400)}},
 }
 
+# Ours, not the paper's: the widths of the families it does not have, chosen so that each model
+# has within 20% of SymODEN's parameters on every task (tests/test_families.py checks it).
+# Dissipative SymODEN and DeLaN keep SymODEN's networks (DeLaN's L factors M, not M^-1), the
+# former adding a damping network D; LNN has one Lagrangian network and SymODEN's g.
+OUR_WIDTHS = {
+    "dissipative": {**WIDTHS["symoden"], "D": {1: (100, 100), 2: (100, 100), 3: (150, 150),
+                                               4: (150, 150)}},
+    "delan": WIDTHS["symoden"],
+    "lnn": {"L": {2: (300, 300), 3: (460, 460, 460), 4: (460, 460, 460)}, "g": _G},
+}
+
 
 def widths(family: str, paper_task: int) -> dict:
     """The hidden widths, by network, of ``family``'s model of ``paper_task`` (1-6) in the
-    paper: what `symoden_bench.models.build` builds unless told otherwise."""
+    paper (or in `OUR_WIDTHS` for the families it lacks): what `symoden_bench.models.build`
+    builds unless told otherwise."""
     row = {5: 3, 6: 4}.get(paper_task, paper_task)
-    return {net: by_task[row] for net, by_task in WIDTHS[family].items()}
+    table = WIDTHS[family] if family in WIDTHS else OUR_WIDTHS[family]
+    return {net: by_task[row] for net, by_task in table.items()}
 
 # TABLE[paper task][family][split] = (mean, std); geometric has no task 1 entry
 TABLE = {

@@ -19,8 +19,11 @@ def test_support_matrix():
     assert all((f, t) in PAIRS for f in ("symoden", "unstructured", "naive") for t in tasks.names())
     with pytest.raises(UnsupportedTask, match="'geometric' needs embed observations"):
         models.build("geometric", tasks.get("pendulum-qp"))
+    assert all((f, "pendulum-qp") in unsupported for f in ("lnn", "delan"))   # need velocities
+    assert all((f, t) in PAIRS for f in ("lnn", "delan") for t in tasks.names() if t != "pendulum-qp")
+    assert all(("dissipative", t) in PAIRS for t in tasks.names())
     with pytest.raises(KeyError, match="known families: symoden, unstructured, naive"):
-        models.get("lnn")
+        models.get("nosuchfamily")
 
 
 @pytest.mark.parametrize("family, name", PAIRS)

@@ -76,16 +76,20 @@ def _rollout_H(model, x0, h, T=2.0):
 
 @pytest.mark.parametrize("family, name", [("symoden", "pendulum-qp"), ("symoden", "pendulum-embed"),
                                           ("symoden", "cartpole"), ("symoden", "acrobot-fa"),
-                                          ("unstructured", "cartpole"), ("hnn", "pendulum-qp")])
+                                          ("unstructured", "cartpole"), ("hnn", "pendulum-qp"),
+                                          ("delan", "cartpole"), ("lnn", "acrobot"),
+                                          ("lnn", "pendulum-embed")])
 def test_untrained_hamiltonian_models_conserve_their_H(family, name, rng):
-    """Unforced, an untrained model's own H is conserved up to RK4's error: O(h^4)."""
+    """Unforced, an untrained model's own H (the Lagrangian families: their energy) is conserved
+    up to RK4's error: O(h^4)."""
     torch.manual_seed(0)
     task = tasks.get(name)
     model = _scramble(models.build(family, task).double())
     q0, v0 = task.sample_initial(rng, 16)
     x0 = task.observe(torch.tensor(q0), torch.tensor(v0))
     drifts = []
-    for h in (0.02, 0.01):
+    # a scrambled DeLaN's M = L L^T + 0.01 I can be small, its motion fast: finer steps
+    for h in (0.005, 0.0025) if family == "delan" else (0.02, 0.01):
         H = _rollout_H(model, x0, h)
         drifts.append((H - H[0]).abs().max().item())
     scale = H.abs().max().item() + 1
@@ -138,10 +142,13 @@ def test_gradients_reach_every_parameter(family, rng):
     x = task.observe(torch.tensor(q0), torch.tensor(v0)).float()
     u = torch.tensor(rng.uniform(-2, 2, (32, task.nu))).float()
     model(x, u).pow(2).sum().backward()
+    # on this task, the networks with one output are the energies (H, V or L): an energy's output
+    # bias is its constant, unobservable, so it cannot learn
+    constants = {f"{name}.layers.{len(mlp.layers) - 1}.bias" for name, mlp in model.named_modules()
+                 if isinstance(mlp, MLP) and mlp.layers[-1].out_features == 1}
+    assert constants or family in ("naive", "geometric")
     for pname, p in model.named_parameters():
-        # an energy network's output bias is H's or V's constant: unobservable, it cannot learn
-        if (pname.startswith(("V_net.", "H_net.")) or family == "hnn") and pname.endswith(
-                f"layers.{len(model.arch.get('V', model.arch.get('H', model.arch.get('hidden'))))}.bias"):
+        if pname in constants:
             assert p.grad is None or p.grad.abs().sum() == 0
             continue
         assert p.grad is not None and p.grad.abs().sum() > 0, pname

@@ -26,6 +26,9 @@ FAMILIES: dict[str, str] = {
     "naive": "baselines.naive:Naive",
     "geometric": "baselines.geometric:Geometric",
     "hnn": "baselines.hnn:HNN",
+    "dissipative": "symoden_bench.models.symoden:Dissipative",
+    "lnn": "baselines.lnn:LNN",
+    "delan": "baselines.delan:DeLaN",
 }
 """Each family's class, by name, as ``"module:Class"``: imported on first use, so that a
 family's module may import this package's base and layers (``baselines`` does) in any order."""

@@ -85,13 +85,15 @@ class VectorField(nn.Module):
     Class attributes a family sets: ``family`` (its registry name), ``exposes`` (which of
     ``M_inv``, ``V``, ``g``, ``H`` it can evaluate, e.g. for control), ``kinds`` (observation kinds
     it supports), ``fits`` (``"trajectory"``: trained through the ODE solver on windows;
-    ``"derivative"``: on finite-difference derivatives, as HNN). ``arch`` holds the keyword
+    ``"derivative"``: on finite-difference derivatives, as HNN), ``kinds_reason`` (why other kinds
+    are unsupported, for the error). ``arch`` holds the keyword
     arguments (widths) that rebuild it with the geometry.
     """
 
     family: ClassVar[str]
     exposes: ClassVar[frozenset[str]] = frozenset()
     kinds: ClassVar[frozenset[str]] = frozenset({"qp", "embed"})
+    kinds_reason: ClassVar[str] = ""
     fits: ClassVar[str] = "trajectory"
 
     def __init__(self, geometry: Geometry, **arch):
@@ -103,8 +105,9 @@ class VectorField(nn.Module):
     def check_supports(cls, geometry: Geometry) -> None:
         """Raise `UnsupportedTask` where the family cannot model this geometry."""
         if geometry.kind not in cls.kinds:
+            why = f" ({cls.kinds_reason})" if cls.kinds_reason else ""
             raise UnsupportedTask(f"model family {cls.family!r} needs {'/'.join(sorted(cls.kinds))} "
-                                  f"observations, the task gives {geometry.kind!r}")
+                                  f"observations, the task gives {geometry.kind!r}{why}")
 
     @classmethod
     def preset(cls, task) -> dict:

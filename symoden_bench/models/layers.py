@@ -312,6 +312,22 @@ class PositiveDefinite(nn.Module):
         return Linearized(A, jvp, vjp)
 
 
+class Scalar(nn.Module):
+    """A network with one output, returned as shape (B,) (and so linearized)."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net = net
+
+    def forward(self, z):
+        return self.net(z).squeeze(-1)
+
+    def linearize(self, z):
+        f = self.net.linearize(z)
+        return Linearized(f.out.squeeze(-1), lambda zdot: f.jvp(zdot).squeeze(-1),
+                          lambda cot: f.vjp(cot.unsqueeze(-1)), f.grad)
+
+
 def set_compute_dtype(module: nn.Module, dtype: torch.dtype | None) -> None:
     """Set `MLP.compute_dtype` on every MLP inside ``module`` (None: back to the weights')."""
     for m in module.modules():

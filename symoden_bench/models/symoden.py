@@ -3,6 +3,9 @@ vector field dq/dt = dH/dp, dp/dt = -dH/dq + g(q) u, learned in observation coor
 
 - `SymODEN`: H = p^T M^-1(y) p / 2 + V(y), networks for M^-1 = L L^T + eps I, V and g.
 - `Unstructured`: a network for H(y, p), with a learned M^-1 to map velocities to momenta, and g.
+- `Dissipative`: SymODEN with a learned positive semi-definite damping D(y) (Zhong, Dey,
+  Chakraborty, "Dissipative SymODEN", ICLR 2020 workshop on integration of deep neural models and
+  differential equations): dp/dt = -dH/dq - D(y) dH/dp + g(y) u.
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ import torch
 
 from symoden_bench.models.base import Geometry, PhaseSpaceField, linearize
 from symoden_bench import paper
-from symoden_bench.models.layers import MLP, Linearized, PositiveDefinite
+from symoden_bench.models.layers import MLP, Linearized, PositiveDefinite, Scalar
 
 class _Hamiltonian(PhaseSpaceField):
     """dq/dt = dH/dp, dp/dt = -dH/dq + g(y) u, with dH/dq through the embedding's chain rule."""
@@ -45,7 +48,7 @@ class SymODEN(_Hamiltonian):
         super().__init__(geometry, L=tuple(L), V=tuple(V), g=tuple(g), eps=eps)
         G = geometry
         self.M_inv_net = M_inv_fn or PositiveDefinite(G.dy, tuple(L), G.dof, eps)
-        self.V_net = V_fn or _Scalar(MLP(G.dy, tuple(V), 1))
+        self.V_net = V_fn or Scalar(MLP(G.dy, tuple(V), 1))
         self.g_net = g_fn or MLP(G.dy, tuple(g), G.dof * G.nu)
 
     @classmethod
@@ -68,6 +71,42 @@ class SymODEN(_Hamiltonian):
         return dH_dy, (M_inv.out @ p.unsqueeze(-1)).squeeze(-1)
 
 
+class Dissipative(SymODEN):
+    """Dissipative SymODEN: SymODEN's H and g, and a damping D(y) = L_D L_D^T (positive
+    semi-definite, (B, dof, dof), N m s or N s / m) in dp/dt = -dH/dq - D dH/dp + g u.
+
+    ``D``: hidden widths of the damping network (ours: the paper has no such model). ``D_fn``
+    replaces it (a module y -> (B, dof, dof)); the rest as `SymODEN`.
+    """
+
+    family = "dissipative"
+    exposes = frozenset({"M_inv", "V", "g", "H", "D"})
+
+    def __init__(self, geometry: Geometry, L=(300, 300), V=(50, 50), g=(200, 200), D=(100, 100),
+                 eps=0.1, M_inv_fn=None, V_fn=None, g_fn=None, D_fn=None):
+        super().__init__(geometry, L=L, V=V, g=g, eps=eps, M_inv_fn=M_inv_fn, V_fn=V_fn, g_fn=g_fn)
+        self.arch["D"] = tuple(D)
+        self.D_net = D_fn or _small(PositiveDefinite(geometry.dy, tuple(D), geometry.dof, 0.0))
+
+    def damping(self, y):
+        """D(y), (B, dof, dof)."""
+        return self.D_net(y)
+
+    def rates(self, y, p, u, M_inv):
+        qdot, pdot = super().rates(y, p, u, M_inv)      # qdot = dH/dp
+        return qdot, pdot - (self.D_net(y) @ qdot.unsqueeze(-1)).squeeze(-1)
+
+
+def _small(net: PositiveDefinite, gain: float = 0.1) -> PositiveDefinite:
+    """``net`` started near A = 0 (no damping): its factor's output layer scaled by ``gain``, the
+    diagonal biases zero. Not exactly 0: at L = 0 the gradient of L L^T in L vanishes."""
+    with torch.no_grad():
+        last = net.net.layers[-1]
+        last.weight.mul_(gain)
+        last.bias.zero_()
+    return net
+
+
 class Unstructured(_Hamiltonian):
     """Unstructured SymODEN: a network for H(y, p); a learned M^-1(y) maps velocities to momenta
     (embedded data; none with (q, p) data), and g(y).
@@ -80,7 +119,7 @@ class Unstructured(_Hamiltonian):
     def __init__(self, geometry: Geometry, H=(500, 500), L=(300, 300), g=(200, 200), eps=0.1):
         super().__init__(geometry, H=tuple(H), L=tuple(L), g=tuple(g), eps=eps)
         G = geometry
-        self.H_net = _Scalar(MLP(G.dy + G.dof, tuple(H), 1))
+        self.H_net = Scalar(MLP(G.dy + G.dof, tuple(H), 1))
         self.M_inv_net = None if G.kind == "qp" else PositiveDefinite(G.dy, tuple(L), G.dof, eps)
         self.g_net = MLP(G.dy, tuple(g), G.dof * G.nu)
 
@@ -96,19 +135,3 @@ class Unstructured(_Hamiltonian):
         H = linearize(self.H_net, torch.cat([y, p], dim=-1))   # partials at (y, p), not via p(y)
         dz = H.grad()
         return dz[..., :self.geometry.dy], dz[..., self.geometry.dy:]
-
-
-class _Scalar(torch.nn.Module):
-    """A network with one output, returned as shape (B,)."""
-
-    def __init__(self, net):
-        super().__init__()
-        self.net = net
-
-    def forward(self, z):
-        return self.net(z).squeeze(-1)
-
-    def linearize(self, z):
-        f = self.net.linearize(z)
-        return Linearized(f.out.squeeze(-1), lambda zdot: f.jvp(zdot).squeeze(-1),
-                          lambda cot: f.vjp(cot.unsqueeze(-1)), f.grad)
