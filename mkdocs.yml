@@ -68,6 +68,7 @@ nav:
   - Runner and store: runner.md
   - Reliability: reliability.md
   - Models and training: models.md
+  - Benchmark your own model: own-model.md
   - Metrics: metrics.md
   - Control and video: control.md
   - Speed: speed.md

@@ -303,9 +303,11 @@ def compact_table(head: list[dict], cells=()) -> str:
 
 def reference_table(store, preset) -> str:
     """`compact_table` of the store ``store`` with every cell of ``preset`` (a `sweep.Preset`)
-    listed: the README's reference table."""
+    that the paper has a number for listed, run or not (the families it lacks join once they
+    have run): the README's reference table."""
     records = collect(store)
-    cells = [(s.config.task, s.config.model) for s in preset.runs()]
+    cells = [(s.config.task, s.config.model) for s in preset.runs()
+             if paper.table_entry(tasks.get(s.config.task).paper_task, s.config.model, "test")]
     return compact_table(headline(aggregate(records), records), cells)
 
 

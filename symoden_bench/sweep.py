@@ -168,6 +168,21 @@ def _names(where: str, key: str, value, known: tuple[str, ...], kind: str,
     return list(value)
 
 
+def _family(where: str, key: str, name) -> str:
+    """The registered name of family ``name`` (a name or 'module:Class'), as a PresetError."""
+    try:
+        return models.resolve(name)
+    except models.FamilyError as e:
+        raise PresetError(f"{where}: {key}: {e}") from None
+
+
+def _families(where: str, value):
+    """``sweep.models`` with each 'module:Class' entry replaced by its family's name."""
+    if isinstance(value, list):
+        return [_family(where, "key 'sweep.models'", v) for v in value]
+    return value
+
+
 def from_dict(raw: dict, name: str, source: str) -> Preset:
     """A checked `Preset` from the parsed TOML ``raw`` (errors name ``source`` and the key)."""
     unknown = set(raw) - {"sweep", "train", "arch", "evaluate", "control"}
@@ -191,9 +206,8 @@ def from_dict(raw: dict, name: str, source: str) -> Preset:
             raise PresetError(f"{source}: missing key sweep.{key}")
     arch = raw.get("arch", {})
     for family, widths in arch.items():
-        if family not in models.names():
-            raise PresetError(f"{source}: [arch.{family}]: unknown family; known: "
-                              f"{', '.join(models.names())}")
+        if _family(source, f"[arch.{family}]", family) != family:
+            raise PresetError(f"{source}: [arch.{family}]: name the family by its name")
         if not isinstance(widths, dict):
             raise PresetError(f"{source}: [arch.{family}] must be a table of widths")
         for key, value in widths.items():
@@ -205,7 +219,8 @@ def from_dict(raw: dict, name: str, source: str) -> Preset:
         name=name, source=source, description=sw.get("description", ""),
         tasks=_names(source, "sweep.tasks", sw["tasks"], tasks.names(ablations=True), "task",
                      every=tasks.names()),
-        models=_names(source, "sweep.models", sw["models"], models.names(), "family"),
+        models=_names(source, "sweep.models", _families(source, sw["models"]), models.names(),
+                      "family"),
         seeds=_int_list(source, "sweep.seeds", sw["seeds"], 0),
         n_train=_int_list(source, "sweep.n_train", sw["n_train"], 1),
         tau=_int_list(source, "sweep.tau", sw["tau"], 1),

@@ -76,10 +76,11 @@ class TrainConfig:
         """A copy with the per-task defaults filled in, checked: raises ValueError (or KeyError
         for unknown names) before any work starts."""
         task = tasks.get(self.task)
-        cls = models.get(self.model)
-        _check_arch(self.model, cls, self.arch)
-        models.build(self.model, task, **self.arch)        # unsupported task or bad arch: fails now
-        c = dataclasses.replace(self, task=task.name)
+        family = models.resolve(self.model)                # a name, or 'module:Class'
+        cls = models.get(family)
+        _check_arch(family, cls, self.arch)
+        models.build(family, task, **self.arch)            # unsupported task or bad arch: fails now
+        c = dataclasses.replace(self, task=task.name, model=family)
         if c.lr is None:
             c.lr = 1e-3 if task.paper_task in (1, 2) else 1e-4
         if c.weight_decay is None:

@@ -22,7 +22,7 @@ def test_support_matrix():
     assert all((f, "pendulum-qp") in unsupported for f in ("lnn", "delan"))   # need velocities
     assert all((f, t) in PAIRS for f in ("lnn", "delan") for t in tasks.names() if t != "pendulum-qp")
     assert all(("dissipative", t) in PAIRS for t in tasks.names())
-    with pytest.raises(KeyError, match="known families: symoden, unstructured, naive"):
+    with pytest.raises(models.FamilyError, match="known families: symoden, unstructured, naive"):
         models.get("nosuchfamily")
 
 

@@ -16,6 +16,9 @@ RESULTS = ROOT / "docs" / "results"
 # store -> (preset, overrides); the paper store holds seed 0 of the appendix table
 STORES = {"paper": ("paper", ["sweep.seeds=[0]"]), "tau": ("tau", []), "hnn": ("hnn", []),
           "hnn-wd0": ("hnn", ["train.weight_decay=0"])}
+# store -> the families whose cells a campaign is still filling in: their runs, and only theirs,
+# may be missing; strict: once none is, the test fails until the entry is removed
+IN_PROGRESS = {"paper": {"dissipative", "lnn", "delan"}}
 
 
 def _preset(name):
@@ -42,7 +45,14 @@ def test_a_committed_store_holds_only_its_presets_runs_with_their_models(name):
 @pytest.mark.parametrize("name", STORES)
 def test_a_committed_store_is_complete(name):
     c = store.check(RESULTS / name, _preset(name))
-    assert c.complete, f"missing {c.missing}, unfinished {c.unfinished}"
+    filling = IN_PROGRESS.get(name, set())
+    if not filling:
+        assert c.complete, f"missing {c.missing}, unfinished {c.unfinished}"
+        return
+    absent = [*c.missing, *c.unfinished]
+    families = {run_id.split(".")[1] for run_id in absent}
+    assert absent, f"{name} is complete: remove its IN_PROGRESS entry"
+    assert families <= filling, f"missing runs of families not in progress: {absent}"
 
 
 def _tables(md: str) -> list[str]:

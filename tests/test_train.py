@@ -108,7 +108,8 @@ def test_budget_in_updates():
 @pytest.mark.parametrize("kwargs, error, match", [
     (dict(tau=20), ValueError, r"tau = 20 needs trajectories longer.*tau <= 19"),
     (dict(model="geometric", task="pendulum-qp"), ValueError, "needs embed observations"),
-    (dict(model="lnn"), KeyError, "unknown model family"),
+    (dict(model="mlp"), ValueError, "unknown model family 'mlp'"),
+    (dict(model="nosuchmodule:Field"), ValueError, r"'nosuchmodule:Field'.*failed to import"),
     (dict(task="pendulum"), KeyError, "unknown task"),
     (dict(lr=2.0), ValueError, r"lr must be in \(0, 1\)"),
     (dict(epochs=0), ValueError, "epochs must be an integer >= 1"),

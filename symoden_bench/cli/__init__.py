@@ -21,6 +21,8 @@ _COMMANDS = {
                 arguments.control),
     "control-bench": ("closed-loop control benchmark of every family's model (results.json, "
                       "report)", arguments.control_bench),
+    "families": ("list the model families, built in and installed: tasks, what each exposes",
+                 arguments.families),
     "bench": ("speed benchmarks (pytest-benchmark), printed as a readable table", arguments.bench),
     "profile": ("where one training update's time goes, by kind of operation", arguments.profile),
     "render": ("video of a ground-truth test trajectory (+ a model's ghost)", arguments.render),

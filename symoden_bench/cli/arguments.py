@@ -53,7 +53,7 @@ def _task_and_family(sp, family=None) -> None:
     if family:
         default = None if family is True else family
         sp.add_argument("--model", required=default is None, default=default, metavar="FAMILY",
-                        choices=models.names(), help=f"one of: {', '.join(models.names())}"
+                        help=f"one of: {', '.join(models.names())}, or module:Class"
                         + (f" (default: {default})" if default else ""))
 
 
@@ -231,6 +231,16 @@ def control_bench(c) -> None:
     c.add_argument("--no-video", action="store_true", help="no video grid")
     c.add_argument("--out", required=True, metavar="DIR", help="output folder")
     c.set_defaults(func=commands.control_bench)
+
+
+def families(f) -> None:
+    f.description = ("Every model family this installation can run: the built-in ones, those "
+                     "installed under the entry-point group symoden_bench.families, and any given "
+                     "as module:Class; with the tasks each supports and what it exposes (what the "
+                     "controllers and the learned-function metrics can read).")
+    f.add_argument("extra", nargs="*", metavar="MODULE:CLASS",
+                   help="also check and list these families, not installed")
+    f.set_defaults(func=commands.families)
 
 
 def bench(b) -> None:

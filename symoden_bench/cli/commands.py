@@ -250,6 +250,26 @@ def score(args) -> int:
     return 0
 
 
+def families(args) -> int:
+    from symoden_bench import models, tasks
+
+    for ref in args.extra:
+        models.resolve(ref)
+    rows = [("family", "from", "tasks", "exposes")]
+    for name in models.names():
+        cls = models.get(name)
+        supported = [t for t in tasks.names() if models.supports(name, t)]
+        rows.append((name, models.origin(name),
+                     ", ".join(str(tasks.get(t).paper_task) for t in supported) or "none",
+                     ", ".join(sorted(cls.exposes)) or "the vector field only"))
+    widths = [max(len(r[i]) for r in rows) for i in range(3)]
+    for r in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(r[:3], widths)) + "  " + r[3])
+    print(f"\ntasks by number: " + ", ".join(f"{tasks.get(t).paper_task} {t}"
+                                            for t in tasks.names()))
+    return 0
+
+
 def bench(args) -> int:
     from symoden_bench import bench
     return bench.run(args.only or bench.DEFAULT, k=args.k, save=args.save, compare=args.compare,

@@ -136,7 +136,8 @@ SCENARIOS = {
 (0.05 rad or m on q, per s on v)."""
 
 FAMILIES = ("truth", "naive", "geometric", "unstructured", "symoden", "hnn")
-"""Every family a cell can have (``truth``: the analytic model)."""
+"""The families of the default rows (``truth``: the analytic model); ``families=`` takes any
+registered family or 'module:Class'."""
 
 
 class BenchError(ValueError):
@@ -414,7 +415,11 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
     cannot run, as dicts with ``why`` ('missing' or 'refused') and ``reason`` (one line each).
     Unknown names raise BenchError."""
     scenarios = list(scenarios or SCENARIOS)
-    for name, known, what in ((scenarios, SCENARIOS, "scenario"), (families or (), FAMILIES,
+    try:       # any registered family, or 'module:Class', beside the default rows' FAMILIES
+        families = [f if f == "truth" else models.resolve(f) for f in families or ()]
+    except models.FamilyError as e:
+        raise BenchError(str(e)) from None
+    for name, known, what in ((scenarios, SCENARIOS, "scenario"), (families, ("truth", *models.names()),
                               "family"), (controllers or (), CONTROLLERS, "controller")):
         bad = [x for x in name if x not in known]
         if bad:
