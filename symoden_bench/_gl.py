@@ -36,8 +36,11 @@ def loads(backend: str) -> bool:
 
 
 _too_late = False
-KNOWN = ("egl", "osmesa", "glx", "glfw")
-"""The values of ``MUJOCO_GL`` MuJoCo takes on Linux (besides its own words for on and off)."""
+KNOWN = ("egl", "osmesa", "glfw")
+"""The GL backends of ``MUJOCO_GL`` that both MuJoCo and dm_control take on Linux (besides their
+words for on and off; MuJoCo's ``glx`` is not dm_control's). Case and surrounding spaces are
+the user's: the value is passed on as lower case, stripped."""
+_SWITCHES = ("disable", "disabled", "off", "false", "0", "enable", "enabled", "on", "true", "1")
 _OFF = "_SYMODEN_BENCH_NO_GL"      # why GL was turned off, for this process and its children
 
 
@@ -59,11 +62,12 @@ def choose() -> str:
         if backend in _LIBS and not loads(backend):
             reason = (f"MUJOCO_GL={user}, but its library ({_LIBS[backend][1]}) does not load; "
                       f"install it with 'apt-get install -y {PACKAGES[backend]}'")
-        elif backend not in (*KNOWN, "disable", "disabled", "off", "false", "0", "enable",
-                             "enabled", "on", "true", "1"):
-            reason = (f"MUJOCO_GL={user} is not a GL backend MuJoCo knows "
-                      f"({', '.join(KNOWN)}); set MUJOCO_GL=egl, or unset it to let "
+        elif backend not in (*KNOWN, *_SWITCHES):
+            reason = (f"MUJOCO_GL={user!r} is not a GL backend that MuJoCo and dm_control "
+                      f"both take ({', '.join(KNOWN)}); set MUJOCO_GL=egl, or unset it to let "
                       f"symoden-bench choose")
+        else:
+            os.environ["MUJOCO_GL"] = backend      # 'EGL', ' egl': MuJoCo reads only 'egl'
         if reason:
             os.environ[_OFF] = reason
             os.environ["MUJOCO_GL"] = "disable"

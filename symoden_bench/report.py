@@ -29,7 +29,7 @@ import numpy as np
 
 from symoden_bench import paper, plots, tasks
 from symoden_bench import store as store_
-from symoden_bench._io import write_json
+from symoden_bench._io import atomic_path, write_json
 from symoden_bench.data import SPLITS
 
 _FAMILY_ORDER = ("naive", "geometric", "unstructured", "symoden", "hnn")
@@ -458,11 +458,33 @@ def _strict(obj):
     return obj
 
 
-def write(store, out_dir=None) -> Path:
-    """Write the report of ``store`` into ``out_dir`` (default ``store/report``); returns it."""
+MARKER = ".symoden-report"
+"""The file that makes a folder a report folder: `write` replaces the files of no other folder."""
+
+
+def _is_report_folder(out: Path) -> bool:
+    """Whether ``out`` is new, empty, or a report `write` wrote (its `MARKER`; or, written before
+    the marker, a report.md beside a results.json of the report's keys)."""
+    if not out.exists() or not any(out.iterdir()) or (out / MARKER).is_file():
+        return True
+    results = store_.read_json(out / "results.json")
+    return (out / "report.md").is_file() and isinstance(results, dict) and \
+        {"store", "runs", "table"} <= set(results)
+
+
+def write(store, out_dir=None, force: bool = False) -> Path:
+    """Write the report of ``store`` into ``out_dir`` (default ``store/report``); returns it. A
+    folder that holds anything but a report is refused, unless ``force``."""
     store = store_.open_store(store, create=False)
     out = Path(out_dir) if out_dir else store / "report"
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out} is a file, not a folder for the report")
+    if not force and not _is_report_folder(out):
+        raise ValueError(f"{out} holds files that are not a report of symoden-bench; choose a "
+                         f"new or empty folder, or pass --force to write the report there")
     out.mkdir(parents=True, exist_ok=True)
+    (out / MARKER).write_text("a report folder of symoden-bench: 'symoden-bench report' "
+                              "rewrites its files\n")
     records = collect(store)
     groups = aggregate(records)
     head = headline(groups, records)
@@ -559,8 +581,10 @@ def write(store, out_dir=None) -> Path:
                  ("p", f"Code: {_counted(commits)}. Machine of each run's last sitting: "
                        f"{_counted(machines)}. Dependencies (of the first run):"),
                  ("table", (["package", "version"], [[k, v] for k, v in dep.items()], None))]
-    (out / "report.md").write_text(_markdown(sections, store, out))
-    (out / "report.html").write_text(_html(sections, store))
+    for name, text in (("report.md", _markdown(sections, store, out)),
+                       ("report.html", _html(sections, store))):
+        with atomic_path(out / name) as tmp:
+            Path(tmp).write_text(text)
     return out
 
 
@@ -589,6 +613,8 @@ def _html(sections, store: Path) -> str:
 
     def video(rel: str) -> str:
         p = store / rel
+        if not store_.own_file(store, p):
+            return f"<p>{html.escape(rel)}: not a plain file of the store, left out</p>"
         kind = "video/mp4" if p.suffix == ".mp4" else "image/gif"
         data = "data:" + kind + ";base64," + base64.b64encode(p.read_bytes()).decode()
         if p.suffix == ".gif":

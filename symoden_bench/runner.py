@@ -162,24 +162,27 @@ def run_sweep(preset: Preset, out, *, backend: str = "local", workers: int | Non
     t_start = time.perf_counter()
     out = open_store(out)
     refuse_mixing(out, preset)
-    with _lock(out):
+    with lock(out):
         return _run_sweep(preset, out, backend, workers, threads, address, progress, t_start)
 
 
 @contextlib.contextmanager
-def _lock(out: Path):
-    """One sweep at a time per store: a second one would redo the first's unfinished runs. The
-    sweep holds ``.lock``; each of its pool workers holds ``.workers.lock`` (shared) for its whole
-    life, so the store stays locked until the last worker is gone, even where the sweep's own
-    process was killed first."""
+def lock(out: Path, what: str = "sweep"):
+    """One ``what`` (a sweep, a control benchmark) at a time per folder: a second one would redo
+    the first's unfinished work, and the last to finish would lose the other's. It holds
+    ``.lock``; each pool worker of a sweep holds ``.workers.lock`` (shared) for its whole life, so
+    the store stays locked until the last worker is gone, even where the sweep's own process was
+    killed first."""
     import fcntl
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     f = open(out / ".lock", "a+")
     try:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             f.seek(0)
-            raise StoreError(f"{out}: another sweep is running on this store (pid "
+            raise StoreError(f"{out}: another {what} is running on this folder (pid "
                              f"{f.read().strip() or '?'}); wait for it, or stop it and resume "
                              f"with the same command") from None
         _wait_for_workers(out)

@@ -93,21 +93,50 @@ def write_predictions(path, preds: dict) -> Path:
     return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
 
 
-def read_predictions(path) -> dict:
-    """The arrays of a predictions file, checked for the three splits."""
+def read_predictions(path, shapes: dict | None = None) -> dict:
+    """The arrays of a predictions file, checked for the three splits; with ``shapes`` (split ->
+    the shape it must have), each array's shape and dtype (real floating point) are checked in
+    the archive's headers, before any array is read."""
+    import zipfile
+
     path = Path(path)
     try:
-        f = np.load(path)
-    except (OSError, EOFError, ValueError) as e:
+        with zipfile.ZipFile(path) as z:
+            headers = {name[:-4]: _npy_header(z, name) for name in z.namelist()
+                       if name.endswith(".npy")}
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile) as e:
         raise ValueError(f"{path}: not a readable .npz predictions file ({e})") from None
-    if not isinstance(f, np.lib.npyio.NpzFile):
-        raise ValueError(f"{path}: not a readable .npz predictions file (a single array)")
-    with f:
-        missing = [k for k in data.SPLITS if k not in f.files]
-        if missing:
-            raise ValueError(f"{path}: missing array(s) {', '.join(missing)}; a predictions "
-                             f"file holds {', '.join(data.SPLITS)}")
+    missing = [k for k in data.SPLITS if k not in headers]
+    if missing:
+        raise ValueError(f"{path}: missing array(s) {', '.join(missing)}; a predictions "
+                         f"file holds {', '.join(data.SPLITS)}")
+    for k in data.SPLITS:
+        shape, dtype = headers[k]
+        _check_dtype(f"{path}: {k}", dtype)
+        if shapes is not None and tuple(shape) != tuple(shapes[k]):
+            raise ValueError(f"{path}: predictions of the {k} split must have shape "
+                             f"{tuple(shapes[k])}, got {tuple(shape)}")
+    with np.load(path, allow_pickle=False) as f:
         return {k: f[k] for k in data.SPLITS}
+
+
+def _npy_header(z, name: str):
+    """(shape, dtype) of the .npy member ``name`` of the zip ``z``, from its header alone."""
+    from numpy.lib import format as npy
+    with z.open(name) as fh:
+        version = npy.read_magic(fh)
+        read = {(1, 0): npy.read_array_header_1_0, (2, 0): npy.read_array_header_2_0}.get(version)
+        if read is None:
+            raise ValueError(f"{name}: .npy format version {version} is not read here")
+        shape, _, dtype = read(fh)
+    return shape, dtype
+
+
+def _check_dtype(what: str, dtype) -> None:
+    """Refuse all but real floating point (bool, integers, complex, strings, objects)."""
+    dtype = np.dtype(dtype)
+    if dtype.kind != "f":
+        raise ValueError(f"{what}: predictions must be real floating point, got dtype {dtype}")
 
 
 def score_predictions(preds, task, n_train: int = 64, data_seed: int = 0) -> dict:
@@ -115,9 +144,14 @@ def score_predictions(preds, task, n_train: int = 64, data_seed: int = 0) -> dic
     the three splits, MSE(t), energy along a test trajectory, energy drift. (The off-distribution
     scores need a model to integrate: `score_model`.)"""
     task = tasks.get(task)
-    if not isinstance(preds, dict):
-        preds = read_predictions(preds)
     ds = data.load(task, n_train, data_seed)
+    shapes = {name: split.x.shape for name, split in ds.splits().items()}
+    if not isinstance(preds, dict):
+        preds = read_predictions(preds, shapes)
+    for name in data.SPLITS:
+        if name not in preds:
+            raise ValueError(f"predictions of the {name} split are missing")
+        _check_dtype(f"the {name} split", np.asarray(preds[name]).dtype)
     return {"dataset": ds.provenance(), **metrics.prediction_scores(ds, preds)}
 
 
@@ -181,9 +215,11 @@ def load_field(spec: str):
     return f
 
 
-def score_run(path, solver: str | None = None, figure: bool = True) -> dict:
+def score_run(path, solver: str | None = None, figure: bool = True,
+              beside: bool = False) -> dict:
     """Evaluate a run folder of ours (written by `symoden_bench.train.train`): metrics.json, and
-    evaluation.png beside it."""
+    evaluation.png beside it; ``beside``: the run's record stays as it is, and the evaluation is
+    written as metrics-SOLVER.json and evaluation-SOLVER.png."""
     from symoden_bench._io import write_json
     from symoden_bench.train import load_run
 
@@ -196,8 +232,10 @@ def score_run(path, solver: str | None = None, figure: bool = True) -> dict:
                 "epochs": c.epochs, "updates": c.updates, "batch": c.batch,
                 "train_wall_s": run.history["wall_s"][-1],
                 "evaluate_wall_s": time.perf_counter() - t0}
-    write_json(run.path / "metrics.json", m)
+    stem = f"-{solver or c.solver}" if beside else ""
+    m["run"]["files"] = [f"metrics{stem}.json", f"evaluation{stem}.png"]
+    write_json(run.path / f"metrics{stem}.json", m)
     if figure:
         from symoden_bench.plots import evaluation_figure
-        evaluation_figure(m, run.path / "evaluation.png", f"{c.model} on {ds.name}")
+        evaluation_figure(m, run.path / f"evaluation{stem}.png", f"{c.model} on {ds.name}")
     return m

@@ -70,11 +70,45 @@ def read_json(path: Path):
         return None
 
 
+MARKER = ".symoden-run"
+"""The file that makes a folder a run folder: written by `symoden_bench.train` before any file of
+the run, and by nothing else; a folder without it is never emptied."""
+
+
+def mark_run_folder(run_dir) -> None:
+    """Create ``run_dir`` if need be and mark it as a run folder (`MARKER`)."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if not (run_dir / MARKER).exists():
+        (run_dir / MARKER).write_text("a run folder of symoden-bench: its run files may be "
+                                      "replaced by symoden-bench train --force\n")
+
+
+def is_run_folder(run_dir) -> bool:
+    """Whether symoden-bench wrote ``run_dir``: it has the `MARKER`, or (a run folder of the
+    versions before the marker) a ``config.json`` or ``spec.json`` with a ``result.json`` or
+    ``status.json``."""
+    d = Path(run_dir)
+    if (d / MARKER).is_file():
+        return True
+    return any((d / a).is_file() for a in ("config.json", "spec.json")) and \
+        any((d / b).is_file() for b in ("result.json", "status.json"))
+
+
+def store_of_run(run_dir) -> Path | None:
+    """The results store whose run ``run_dir`` is (``STORE/runs/ID``), or None."""
+    d = Path(run_dir).resolve()
+    return d.parent.parent if d.parent.name == "runs" and (
+        d.parent.parent / "store.json").is_file() else None
+
+
 def is_run_file(name: str) -> bool:
     """Whether a file of this name in a run folder belongs to the run (see `RUN_FILES`; hidden
     ``.NAME-*`` files are the temporaries of atomic writes cut short)."""
     if name.startswith("."):
-        return name.endswith((".json", ".pt", ".png", ".mp4", ".gif"))
+        return name == MARKER or name.endswith((".json", ".pt", ".png", ".mp4", ".gif"))
+    if name.startswith(("metrics-", "evaluation-")):      # `evaluate` beside the record
+        return name.endswith((".json", ".png"))
     return name in RUN_FILES or name.endswith(".mp4") or (
         name.startswith("control-") and name.endswith((".json", ".png")))
 
@@ -138,6 +172,9 @@ def run_problem(run_dir) -> str | None:
     path = d / "result.json"
     if not path.exists():
         return None
+    links = [p.name for p in [d, *d.iterdir()] if p.is_symlink()]
+    if links:                             # nothing outside the store is read as the store's
+        return f"{links[0]} is a symbolic link: a run's files must be its own"
     problem = json_problem(path, ("status",))
     if problem:
         return problem
@@ -214,10 +251,18 @@ def open_store(out, create: bool = True) -> Path:
             info = json.loads(meta.read_text())
         except json.JSONDecodeError as e:
             raise StoreError(f"{meta}: not valid JSON ({e})") from None
+        except UnicodeDecodeError:
+            raise StoreError(f"{meta}: not text (not UTF-8)") from None
+        if not isinstance(info, dict):
+            raise StoreError(f"{meta}: must be a JSON object with keys format, version, sweeps; "
+                             f"got a {type(info).__name__}")
         if info.get("format") != FORMAT:
             raise StoreError(f"{meta}: key 'format' is {info.get('format')!r}, this symoden-bench "
                              f"({__version__}) reads format {FORMAT}; use a new results "
                              f"folder (or the version that wrote it: {info.get('version')})")
+        problem = _sweeps_problem(info.get("sweeps", "missing"))
+        if problem:
+            raise StoreError(f"{meta}: {problem}")
         return out
     if not create:
         raise StoreError(f"{out} is not a symoden-bench results folder (no store.json)")
@@ -227,6 +272,23 @@ def open_store(out, create: bool = True) -> Path:
     (out / "runs").mkdir(parents=True, exist_ok=True)
     write_json(meta, {"format": FORMAT, "version": __version__, "sweeps": []})
     return out
+
+
+def _sweeps_problem(sweeps) -> str | None:
+    """What is wrong with store.json's ``sweeps``, or None: a list of objects, each with a
+    ``preset`` name, a ``spec`` object and a list of ``runs`` ids."""
+    if not isinstance(sweeps, list):
+        return f"key 'sweeps' must be a list of sweeps, got {sweeps!r:.60}"
+    for i, sw in enumerate(sweeps):
+        if not isinstance(sw, dict):
+            return f"sweeps[{i}] must be an object, got {sw!r:.60}"
+        for key, kind in (("preset", str), ("spec", dict), ("runs", list)):
+            if not isinstance(sw.get(key), kind):
+                return (f"sweeps[{i}]: key {key!r} must be a {kind.__name__}, got "
+                        f"{sw.get(key, 'nothing')!r:.60}")
+        if not all(isinstance(r, str) for r in sw["runs"]):
+            return f"sweeps[{i}]: key 'runs' must list run ids (strings)"
+    return None
 
 
 def info(out) -> dict:
@@ -307,20 +369,33 @@ def read_run(run_dir) -> RunRecord:
                      status=status, reason=reason)
 
 
-def external_id(task: str, name: str, n_train: int) -> str:
-    """The run id of an external model's entry."""
-    return f"{task}.{name}.n{n_train}.external"
+def external_id(task: str, name: str, n_train: int, data_seed: int = 0) -> str:
+    """The run id of an external model's entry: one per task, name, training size and data
+    seed."""
+    return f"{task}.{name}.n{n_train}.d{data_seed}.external"
 
 
-def add_external(out, *, name: str, task: str, n_train: int, data_seed: int, source: str,
-                 metrics: dict) -> Path:
-    """Add the scores ``metrics`` of an external model ``name`` (from ``source``: a file or a
-    ``MODULE:ATTR``) on ``task`` to the store ``out``, beside our runs in its report; returns
-    its folder."""
+def external_entry(out, *, name: str, task: str, n_train: int, data_seed: int,
+                   replace: bool = False) -> Path:
+    """The folder of external model ``name``'s entry in the store ``out``; refused (StoreError)
+    where it exists, unless ``replace``."""
     from symoden_bench._io import check_name
     check_name(name, "--name")
     out = Path(out)
-    d = inside(out / "runs", out / "runs" / external_id(task, name, n_train))
+    d = inside(out / "runs", out / "runs" / external_id(task, name, n_train, data_seed))
+    if d.exists() and not replace:
+        raise StoreError(f"{out} already holds {name!r} on {task} (n_train {n_train}, data seed "
+                         f"{data_seed}): choose another --name, or pass --replace to replace it")
+    return d
+
+
+def add_external(out, *, name: str, task: str, n_train: int, data_seed: int, source: str,
+                 metrics: dict, replace: bool = False) -> Path:
+    """Add the scores ``metrics`` of an external model ``name`` (from ``source``: a file or a
+    ``MODULE:ATTR``) on ``task`` to the store ``out``, beside our runs in its report; returns
+    its folder. An entry of the same id is replaced only with ``replace``."""
+    d = external_entry(out, name=name, task=task, n_train=n_train, data_seed=data_seed,
+                       replace=replace)
     d.mkdir(parents=True, exist_ok=True)
     write_json(d / "spec.json", {"external": {"name": name, "task": task, "source": source},
                                  "config": {"task": task, "model": name, "n_train": n_train,
@@ -356,14 +431,30 @@ def control_results(out, run_ids) -> list[dict]:
     for run_id in run_ids:
         d = out / "runs" / run_id
         for f in sorted(d.glob(control_json("", "*").name)):
+            if not own_file(out, f):
+                continue
             name = f.stem[len("control-"):]
             videos = sorted(p for p in d.iterdir()
-                            if p.suffix in (".mp4", ".gif") and p.stem == name)
+                            if p.suffix in (".mp4", ".gif") and p.stem == name and own_file(out, p))
             plot = control_plot(d, name)
             results.append({"run": run_id, "scenario": name, **(read_json(f) or {}),
                             "videos": [str(v.relative_to(out)) for v in videos],
-                            "plot": str(plot.relative_to(out)) if plot.exists() else None})
+                            "plot": str(plot.relative_to(out)) if own_file(out, plot) else None})
     return results
+
+
+def own_file(out, path) -> bool:
+    """Whether ``path`` is a plain file of the store ``out``: no symbolic link on the way, and
+    inside the store once resolved (a report embeds only such files)."""
+    out, p = Path(out), Path(path)
+    if not p.is_file() or p.is_symlink() or any(a.is_symlink() for a in p.parents
+                                                if out in (a, *a.parents) and a != out):
+        return False
+    try:
+        p.resolve().relative_to(out.resolve())
+    except ValueError:
+        return False
+    return True
 
 
 # --- a store against a preset -----------------------------------------------------------------

@@ -35,6 +35,8 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -183,8 +185,26 @@ def _families(where: str, value):
     return value
 
 
-def from_dict(raw: dict, name: str, source: str) -> Preset:
-    """A checked `Preset` from the parsed TOML ``raw`` (errors name ``source`` and the key)."""
+def _train_settings(source: str, train: dict) -> dict:
+    """A preset's [train], with mixed precision replaced by float32 where the hardware has no
+    bfloat16 path (one warning; the runs' ids then say float32, as they train)."""
+    from symoden_bench.train import slow_bfloat16
+    train = dict(train)
+    if train.get("dtype") == "bfloat16" and (why := slow_bfloat16(train.get("device", "cpu"))):
+        print(f"warning: {source}: train.dtype = \"bfloat16\" falls back to float32: {why}",
+              file=sys.stderr)
+        train["dtype"] = "float32"
+    return train
+
+
+MAX_RUNS = 10_000
+"""The largest grid a preset may expand to without ``force`` (a typo such as 10^6 seeds is
+refused in one line, before any work)."""
+
+
+def from_dict(raw: dict, name: str, source: str, force: bool = False) -> Preset:
+    """A checked `Preset` from the parsed TOML ``raw`` (errors name ``source`` and the key); a
+    grid of more than `MAX_RUNS` runs is refused unless ``force``."""
     unknown = set(raw) - {"sweep", "train", "arch", "evaluate", "control"}
     if unknown:
         raise PresetError(f"{source}: unknown section(s) {', '.join(sorted(unknown))}; a preset "
@@ -224,14 +244,24 @@ def from_dict(raw: dict, name: str, source: str) -> Preset:
         seeds=_int_list(source, "sweep.seeds", sw["seeds"], 0),
         n_train=_int_list(source, "sweep.n_train", sw["n_train"], 1),
         tau=_int_list(source, "sweep.tau", sw["tau"], 1),
-        data_seed=sw.get("data_seed", 0), train=dict(raw.get("train", {})), arch=arch,
+        data_seed=sw.get("data_seed", 0), train=_train_settings(source, raw.get("train", {})),
+        arch=arch,
         evaluate=raw.get("evaluate", {}).get("enabled", True),
         control=raw.get("control", {}).get("enabled", False),
         control_video=raw.get("control", {}).get("video", True))
+    grid = math.prod(len(v) for v in (preset.tasks, preset.models, preset.n_train, preset.tau,
+                                      preset.seeds))
+    if grid > MAX_RUNS and not force:
+        raise PresetError(f"{source}: the sweep is a grid of {grid:,} runs, more than "
+                          f"{MAX_RUNS:,}; pass --force to run it anyway")
     specs = preset.runs()
     if not specs:
         raise PresetError(f"{source}: the sweep has no runs (no family supports its tasks)")
-    for spec in specs:                       # a bad value (lr = 2, tau = 30, ...) fails now
+    from tqdm import tqdm
+    # a bad value (lr = 2, tau = 30, ...) fails now; each model is built once (on the meta
+    # device), so that this costs milliseconds a run
+    for spec in tqdm(specs, desc="checking the preset's runs", unit="run", leave=False,
+                     disable=len(specs) < 500 or None):
         try:
             spec.config.resolved()
         except (ValueError, KeyError) as e:
@@ -239,8 +269,8 @@ def from_dict(raw: dict, name: str, source: str) -> Preset:
     return preset
 
 
-def load(name_or_path: str, overrides: list[str] | tuple = (), values: dict | None = None
-         ) -> Preset:
+def load(name_or_path: str, overrides: list[str] | tuple = (), values: dict | None = None,
+         force: bool = False) -> Preset:
     """A preset by name (``quick``) or path (``my.toml``), with ``overrides`` ("train.epochs=200",
     "sweep.seeds=[0, 1]"; values in TOML syntax, bare words as strings), then ``values``
     (``{"sweep.seeds": [0, 1]}``: the same keys, values as data) applied before checking."""
@@ -263,7 +293,7 @@ def load(name_or_path: str, overrides: list[str] | tuple = (), values: dict | No
         _set(raw, *_parse(item), str(path))
     for key, value in (values or {}).items():
         _set(raw, key, value, str(path))
-    return from_dict(raw, path.stem, str(path))
+    return from_dict(raw, path.stem, str(path), force=force)
 
 
 def _parse(item: str) -> tuple[str, object]:

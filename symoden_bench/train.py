@@ -15,6 +15,7 @@ budget; every run records it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -32,13 +33,28 @@ from symoden_bench import data, models, tasks
 from symoden_bench.models.layers import set_compute_dtype
 from symoden_bench.solvers import FIXED_STEP, odeint
 from symoden_bench._io import atomic_path, write_json
-from symoden_bench.store import is_run_file, training_status, write_status
+from symoden_bench.store import (MARKER, is_run_file, is_run_folder, mark_run_folder,
+                                 training_status, write_status)
 
 # the weights' dtype; "bfloat16" is mixed precision: float32 weights, activations, optimizer and
 # loss, the hidden layers' matrix products in bfloat16
 # (`symoden_bench.models.layers.MLP.compute_dtype`; AMX units run them ~6x faster than float32)
 _DTYPES = {"float32": torch.float32, "float64": torch.float64, "bfloat16": torch.float32}
 SCHEDULES = ("constant", "cosine")
+
+
+def slow_bfloat16(device: str = "cpu") -> str | None:
+    """Why mixed precision (bfloat16) would be slow on ``device``, or None where the hardware has
+    a bfloat16 path (a GPU; a CPU whose oneDNN runs bfloat16 natively, AVX-512 or AMX). On an
+    AVX2-only CPU oneDNN has none: a cartpole update took about 12x float32's time on an AMD EPYC
+    (docs/speed.md)."""
+    if not str(device).startswith("cpu"):
+        return None
+    capability = torch.backends.cpu.get_cpu_capability()
+    if torch.ops.mkldnn._is_mkldnn_bf16_supported() and capability.startswith("AVX512"):
+        return None
+    return (f"this CPU ({capability}) has no bfloat16 hardware path: mixed precision runs about "
+            f"12x slower per update than float32 here (measured on an AVX2-only AMD EPYC)")
 
 
 @dataclass
@@ -79,7 +95,7 @@ class TrainConfig:
         family = models.resolve(self.model)                # a name, or 'module:Class'
         cls = models.get(family)
         _check_arch(family, cls, self.arch)
-        models.build(family, task, **self.arch)            # unsupported task or bad arch: fails now
+        _check_model(family, task.name, json.dumps(self.arch, sort_keys=True, default=str))
         c = dataclasses.replace(self, task=task.name, model=family)
         if c.lr is None:
             c.lr = 1e-3 if task.paper_task in (1, 2) else 1e-4
@@ -188,14 +204,14 @@ def claim_run_folder(out, c, *, resume: bool, force: bool) -> str | None:
     out = Path(out)
     if not out.exists() or not any(out.iterdir()):
         return None
+    if not is_run_folder(out):
+        raise ValueError(f"{out} exists and is not a run folder (symoden-bench did not write "
+                         f"it: no {MARKER}); choose a new or empty folder")
     try:
         meta = json.loads((out / "config.json").read_text())
         stored = {**dataclasses.asdict(TrainConfig()), **meta["config"]}
     except FileNotFoundError:
-        if any(not is_run_file(p.name) for p in out.iterdir()):
-            raise ValueError(f"{out} exists and is not a run folder (no config.json); choose a "
-                             f"new or empty folder") from None
-        stored = None                        # run files without a config: a torn start
+        stored = None                        # a marked folder without a config: a torn start
     except (OSError, ValueError, KeyError, TypeError) as e:
         if not force:
             raise ValueError(f"{out}/config.json is damaged ({type(e).__name__}: {e}); pass "
@@ -221,7 +237,7 @@ def claim_run_folder(out, c, *, resume: bool, force: bool) -> str | None:
         print(f"note: the unfinished run in {out} starts afresh (--resume continues it from its "
               f"checkpoint)", file=sys.stderr)
     for p in out.iterdir():
-        if p.is_file() and is_run_file(p.name) and \
+        if p.is_file() and is_run_file(p.name) and p.name != MARKER and \
                 not (keep and p.name in ("checkpoint.pt", "history.json")):
             p.unlink()
     return None
@@ -328,7 +344,7 @@ def train(config: TrainConfig, out_dir, *, progress: bool = True, dataset=None,
                          f"{dataset.seed}) is not the config's ({task.id}, n_train {c.n_train}, "
                          f"seed {c.data_seed})")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    mark_run_folder(out)
     ds = dataset or data.load(task, c.n_train, c.data_seed)
     torch.set_flush_denormal(True)     # again for this thread: see symoden_bench.models.layers
     dtype, device = _DTYPES[c.dtype], torch.device(c.device)
@@ -523,5 +539,28 @@ def load_run(path) -> Run:
     except Exception as e:               # a truncated or foreign file
         raise ValueError(f"{path / 'model.pt'} cannot be read ({type(e).__name__}: {e})") \
             from None
-    return Run(path=path, config=TrainConfig(**meta["config"]), model=model, history=history,
-               status=status)
+    config = TrainConfig(**meta["config"])
+    _check_model_task(path, model, config.task)
+    return Run(path=path, config=config, model=model, history=history, status=status)
+
+
+@functools.lru_cache(maxsize=256)
+def _check_model(family: str, task: str, arch: str) -> None:
+    """An unsupported task or a bad arch fails now, once per (family, task, arch) of a grid:
+    `symoden_bench.models.check`, on the meta device (building every run's weights made a
+    preset's validation cost about 1 s per run)."""
+    models.check(family, task, **json.loads(arch))
+
+
+def _check_model_task(path, model, task_name: str) -> None:
+    """Refuse a model.pt that is not a model of the run's task (a file copied from another run),
+    naming the task it was trained on (by its record, or else by its observations)."""
+    from symoden_bench.models.base import Geometry
+    want = Geometry.of(tasks.get(task_name))
+    if model.geometry == want and model.task in (None, task_name):
+        return
+    known = model.task or next((t for t in tasks.names() if Geometry.of(tasks.get(t)) ==
+                                model.geometry), "a task of other observations")
+    raise ValueError(f"{path / 'model.pt'} is a model of {known} ({model.geometry.obs_dim} "
+                     f"observations, {model.geometry.nu} controls), but the run is of {task_name} "
+                     f"({want.obs_dim} observations, {want.nu} controls)")

@@ -16,7 +16,8 @@ _COMMANDS = {
     "score": ("score your own model or predictions on a task's frozen dataset", arguments.score),
     "data": ("generate (or read from the cache) the datasets of the paper's tasks", arguments.data),
     "train": ("train one model family on one task, then evaluate it", arguments.train),
-    "evaluate": ("score a trained run; writes RUN_DIR/metrics.json", arguments.evaluate),
+    "evaluate": ("score a trained run: RUN_DIR/metrics.json (in a store: beside the record)",
+                 arguments.evaluate),
     "control": ("energy-shaping control of a paper scenario in MuJoCo (+ plot, video)",
                 arguments.control),
     "control-bench": ("closed-loop control benchmark of every family's model (results.json, "

@@ -69,7 +69,10 @@ def run(rn) -> None:
     rn.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="override a preset value, e.g. train.epochs=200 (repeatable)")
     rn.add_argument("--tasks", type=_names, metavar="A,B", help="only these tasks")
-    rn.add_argument("--models", type=_names, metavar="A,B", help="only these families")
+    rn.add_argument("--models", type=_names, metavar="A,B",
+                    help="only these families (names, or module:Class)")
+    rn.add_argument("--force", action="store_true",
+                    help=f"run a grid of more than {10_000:,} runs")
     rn.add_argument("--seeds", type=_seeds, metavar="0,1", help="these seeds")
     rn.add_argument("--device", help="cpu or cuda (one run per GPU)")
     rn.add_argument("--backend", choices=("local", "ray"), default="local",
@@ -88,6 +91,8 @@ def report(rp) -> None:
                       "report.html (self-contained), results.csv, results.json.")
     rp.add_argument("results", metavar="RESULTS_DIR", help="a results store ('run' writes one)")
     rp.add_argument("--out", metavar="DIR", help="report folder (default: RESULTS_DIR/report)")
+    rp.add_argument("--force", action="store_true",
+                    help="write into a folder that holds files other than a report")
     rp.set_defaults(func=commands.report)
 
 
@@ -106,6 +111,8 @@ def score(sc) -> None:
     sc.add_argument("--n-train", type=_count(1), default=64, metavar="N")
     sc.add_argument("--data-seed", type=_count(0), default=0)
     sc.add_argument("--results", metavar="DIR", help="add the scores to this results store")
+    sc.add_argument("--replace", action="store_true",
+                    help="replace the store's entry of the same name, task, size and data seed")
     sc.set_defaults(func=commands.score)
 
 
@@ -174,7 +181,9 @@ def train(t) -> None:
 def evaluate(e) -> None:
     e.description = ("Train / test / prediction errors per trajectory (mean, std), energy along "
                      "predictions, unseen initial conditions and controls, learned M^-1, V, g "
-                     "against the truth.")
+                     "against the truth. Writes RUN_DIR/metrics.json and evaluation.png; a run "
+                     "of a results store, or one evaluated with another --solver than its own, "
+                     "keeps them, and gets metrics-SOLVER.json and evaluation-SOLVER.png beside.")
     e.add_argument("run", metavar="RUN_DIR", help="a folder written by 'symoden-bench train'")
     e.add_argument("--solver", help="ODE method for the rollouts (default: the run's)")
     e.set_defaults(func=commands.evaluate)

@@ -35,12 +35,12 @@ def data(args) -> int:
     return 0
 
 
-def _evaluate_run(path, solver) -> int:
+def _evaluate_run(path, solver, beside=False) -> int:
     from symoden_bench import score
 
-    m = score.score_run(path, solver)
+    m = score.score_run(path, solver, beside=beside)
     print(score.describe(m))
-    print(f"  written to {path}/metrics.json and {path}/evaluation.png")
+    print(f"  written to {' and '.join(f'{path}/{f}' for f in m['run']['files'])}")
     return 0
 
 
@@ -57,6 +57,10 @@ def train(args) -> int:
     except KeyError as e:
         print(f"error: {e.args[0]}", file=sys.stderr)
         return 2
+    from symoden_bench.train import slow_bfloat16
+    if c.dtype == "bfloat16" and (why := slow_bfloat16(c.device)):
+        print(f"warning: --precision bfloat16: {why}; --precision float32 avoids it",
+              file=sys.stderr)
     out = args.out or f"runs/{c.task}-{c.model}-n{c.n_train}-s{c.seed}"
     finished = claim_run_folder(out, c, resume=args.resume, force=args.force)
     if finished:
@@ -76,7 +80,13 @@ def train(args) -> int:
 
 
 def evaluate(args) -> int:
-    return _evaluate_run(args.run, args.solver)
+    from symoden_bench import store
+    from symoden_bench.train import load_run
+
+    # a store's record, or a run's own evaluation under another solver, is never overwritten
+    in_store = store.store_of_run(args.run) is not None
+    other_solver = args.solver is not None and args.solver != load_run(args.run).config.solver
+    return _evaluate_run(args.run, args.solver, beside=in_store or other_solver)
 
 
 def _check_writable(*paths) -> None:
@@ -192,7 +202,7 @@ def run(args) -> int:
     if args.device:
         values["train.device"] = args.device
     try:
-        preset = sweep.load(args.preset, args.set or (), values)
+        preset = sweep.load(args.preset, args.set or (), values, force=args.force)
     except sweep.PresetError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -218,7 +228,7 @@ def run(args) -> int:
 
 def report(args) -> int:
     from symoden_bench import report
-    path = report.write(args.results, args.out)
+    path = report.write(args.results, args.out, force=args.force)
     print(f"report: {path / 'report.html'} (and report.md, results.csv, results.json, figures/)")
     return 0
 
@@ -232,6 +242,9 @@ def score(args) -> int:
     task = tasks.get(args.task)
     check_name(args.name, "--name")
     out = store.open_store(args.results) if args.results else None    # refused before work
+    if out is not None:
+        store.external_entry(out, name=args.name, task=task.name, n_train=args.n_train,
+                             data_seed=args.data_seed, replace=args.replace)
     if args.predictions:
         m = score.score_predictions(args.predictions, task, args.n_train, args.data_seed)
         source = str(args.predictions)
@@ -243,7 +256,8 @@ def score(args) -> int:
     print(score.describe(m))
     if out is not None:
         d = store.add_external(out, name=args.name, task=task.name, n_train=args.n_train,
-                               data_seed=args.data_seed, source=source, metrics=m)
+                               data_seed=args.data_seed, source=source, metrics=m,
+                               replace=args.replace)
         print(f"  added to {out} as {d.name}: 'symoden-bench report {out}' shows it")
     else:
         print(json.dumps({k: m[k] for k in ("train", "test", "prediction")}))

@@ -25,6 +25,7 @@ line, before any step).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -41,6 +42,7 @@ import numpy as np
 import torch
 
 from symoden_bench import models
+from symoden_bench import store as _store
 from symoden_bench import tasks as _tasks
 from symoden_bench.controllers.episode import HOLD_S, SPEED_TOL, TILT_TOL, Episodes, run_episodes
 from symoden_bench.controllers.model import (ControlModel, ModelLacks, TaskMismatch,
@@ -173,7 +175,6 @@ def find_models(store=REFERENCE_STORE, runs=(), fully_actuated=FULLY_ACTUATED_MO
     `symoden_bench.store.read_run` reads them: a damaged or mismatched run is passed over), the
     seed-0 training run folders in ``fully_actuated`` (reference models too), then the training
     run folders ``runs`` (not reference models; they replace the others of the same cell)."""
-    from symoden_bench import store as _store
     found = {}
 
     def add(d: Path, cfg: dict, finished: bool, reference: bool) -> None:
@@ -589,19 +590,46 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
     (`symoden_bench.controllers.bench_report`), the cells run by ``workers`` processes (each cell
     on one thread). Interrupted, the same call resumes from the cells it finished (PARTIAL).
     Returns the rows."""
-    from symoden_bench.controllers import bench_report
-    from symoden_bench._io import write_json
+    from symoden_bench import runner
 
     out = Path(out)
     todo, skipped = plan(scenarios, families, controllers, store, runs)
     if not todo:
-        raise BenchError("nothing to run: " + "; ".join(
+        raise BenchError("nothing to run, every cell is refused or has no model: " + "; ".join(
             f"{c['scenario']}/{c['family']}/{c['controller']}: {c['reason']}" for c in skipped)
             if skipped else "nothing to run")
-    out.mkdir(parents=True, exist_ok=True)
+    _check_out(out, todo)
+    with runner.lock(out, "control benchmark"):
+        return _run(out, todo, skipped, n, video, workers)
+
+
+def _check_out(out: Path, todo) -> None:
+    """Refuse an ``out`` whose finished benchmark holds cells this run would not write: its
+    results.json would be replaced by this run's, and those cells lost."""
+    old = _store.read_json(out / "results.json") if out.is_dir() else None
+    if out.exists() and not out.is_dir():
+        raise BenchError(f"--out {out} is a file, not a folder")
+    if old is None:
+        return
+    rows = old.get("rows", []) if isinstance(old, dict) else []
+    ours = {(s.name, fam, c) for s, fam, c, _ in todo}
+    lost = [r for r in rows if isinstance(r, dict) and
+            (r.get("scenario"), r.get("family"), r.get("controller")) not in ours]
+    if lost:
+        raise BenchError(f"{out} already holds a control benchmark with {len(lost)} cell(s) "
+                         f"this run would drop (e.g. {lost[0].get('scenario')} / "
+                         f"{lost[0].get('family')} / {lost[0].get('controller')}); choose a "
+                         f"new --out")
+
+
+def _run(out: Path, todo, skipped, n, video, workers) -> list[dict]:
+    from symoden_bench.controllers import bench_report
+    from symoden_bench._io import write_json
+
     jobs = [(s, fam, c, mr, n, None if mr is None else _rel(mr.path)) for s, fam, c, mr in todo]
     cells = []
-    for job, got in zip(jobs, _cells(jobs, workers, out / PARTIAL)):
+    got_cells = _cells(jobs, workers, out / PARTIAL)
+    for job, got in zip(jobs, got_cells):
         s, fam, c, mr = job[:4]
         if isinstance(got, (ModelLacks, TaskMismatch, BenchError)):
             skipped.append({"scenario": s.name, "family": fam, "controller": c,
@@ -612,6 +640,9 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
         if s.law:
             cell.extra.update(_damping(s.law, mr))
         cells.append(cell)
+    if not cells:
+        raise BenchError("no cell ran, every one was refused: " + "; ".join(
+            f"{c['scenario']}/{c['family']}/{c['controller']}: {c['reason']}" for c in skipped))
     rows = [{k: cell.row[k] for k in ROW_KEYS} for cell in cells]
     results = {"rows": rows}
     details = {
@@ -630,7 +661,10 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
     write_json(out / "results.json", results)
     write_json(out / "cells.json", details)
     bench_report.page(out, results, details)
-    shutil.rmtree(out / PARTIAL, ignore_errors=True)
+    for job in jobs:             # this run's cells only: another selection's stay to resume
+        (out / PARTIAL / f"{_digest(job)}.npz").unlink(missing_ok=True)
+    with contextlib.suppress(OSError):
+        (out / PARTIAL).rmdir()                            # where no other run's cells are left
     return rows
 
 

@@ -74,12 +74,43 @@ def make_gym(domain: str, task: str, render_mode: str | None = None,
              render_kwargs: dict | None = None, **kwargs):
     """The gymnasium environment (shimmy's ``DmControlCompatibilityV0``) of `load`'s; its
     ``metadata["render_fps"]`` is 1 / dt, one frame per control step."""
-    from shimmy.dm_control_compatibility import DmControlCompatibilityV0
-    env = DmControlCompatibilityV0(load(domain, task, **kwargs), render_mode=render_mode,
-                                   render_kwargs=render_kwargs)
+    env = _gym_class()(load(domain, task, **kwargs), render_mode=render_mode,
+                       render_kwargs=render_kwargs)
     # shimmy 2.0.1 writes control_timestep * 1000 (ms, not frames per s) into its class's metadata
     env.metadata = {**env.metadata, "render_fps": 1.0 / env.dt}
     return env
+
+
+_GYM_CLASS = None
+
+
+def _gym_class():
+    """shimmy's DmControlCompatibilityV0, except that a step after the episode ended raises
+    gymnasium's ResetNeeded: passed through, dm_control would reset itself, drop the action and
+    return a fresh start with reward 0 and no end flag."""
+    global _GYM_CLASS
+    if _GYM_CLASS is None:
+        from gymnasium.error import ResetNeeded
+        from shimmy.dm_control_compatibility import DmControlCompatibilityV0
+
+        class Env(DmControlCompatibilityV0):
+            _ended = False
+
+            def reset(self, *args, **kwargs):
+                self._ended = False
+                return super().reset(*args, **kwargs)
+
+            def step(self, action):
+                if self._ended:
+                    raise ResetNeeded("the episode has ended (terminated or truncated): call "
+                                      "reset() before step()")
+                obs, reward, terminated, truncated, info = super().step(action)
+                self._ended = bool(terminated or truncated)
+                return obs, reward, terminated, truncated, info
+
+        Env.__name__ = Env.__qualname__ = "SymodenBenchEnv"
+        _GYM_CLASS = Env
+    return _GYM_CLASS
 
 
 def register_gymnasium() -> tuple[str, ...]:

@@ -18,6 +18,7 @@ supports. Building blocks: `symoden_bench.models.layers`; the paper's widths: `s
 
 from __future__ import annotations
 
+import functools
 import importlib
 import os
 import sys
@@ -53,8 +54,15 @@ FAMILIES: dict[str, str] = {
 family's module may import this package's base and layers (``baselines`` does) in any order."""
 
 
+@functools.lru_cache(maxsize=1)
+def _entry_points() -> tuple:
+    """The installed families' entry points, read once a process (a scan of every installed
+    distribution's metadata)."""
+    return tuple(metadata.entry_points(group=GROUP))
+
+
 def _installed() -> dict[str, str]:
-    return {ep.name: ep.value for ep in metadata.entry_points(group=GROUP)}
+    return {ep.name: ep.value for ep in _entry_points()}
 
 
 def _announced() -> dict[str, str]:
@@ -72,7 +80,7 @@ def origin(name: str) -> str:
     """Where family ``name`` comes from: "built in", "installed (DIST)" or "module:Class"."""
     if name in FAMILIES:
         return "built in"
-    for ep in metadata.entry_points(group=GROUP):
+    for ep in _entry_points():
         if ep.name == name:
             return f"installed ({ep.dist.name if ep.dist else 'unknown distribution'})"
     return registry()[name]
@@ -161,8 +169,20 @@ def build(name: str, task, **arch) -> VectorField:
     except UnsupportedTask as e:
         raise UnsupportedTask(f"{e} (task {task.name})") from None
     model = cls(geometry, **{**cls.preset(task), **arch})
+    model.task = task.name
     _probe(model, task)
     return model
+
+
+def check(name: str, task, **arch) -> None:
+    """Raise what `build` would raise, without computing any weights: the model is built and
+    probed on torch's meta device (shapes only), and on the CPU only where that fails (a
+    family's code that needs values), so that the error is the real one."""
+    try:
+        with torch.device("meta"):
+            build(name, task, **arch)
+    except Exception:                                   # noqa: BLE001 (re-raised by the CPU build)
+        build(name, task, **arch)
 
 
 def _probe(model: VectorField, task) -> None:
@@ -183,13 +203,15 @@ def _probe(model: VectorField, task) -> None:
         shape = tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__
         raise FamilyError(f"{where}: forward(x, u) returned {shape}, expected (B, obs_dim) = "
                           f"(2, {G.obs_dim})")
-    if not torch.isfinite(out).all():
+    if out.device.type != "meta" and not torch.isfinite(out).all():
         raise FamilyError(f"{where}: forward(x, u) returned non-finite values at rest")
 
 
 def build_from_spec(spec: dict) -> VectorField:
     """The model a `VectorField.spec` describes (untrained: load a state dict into it)."""
-    return get(spec["family"])(Geometry(**spec["geometry"]), **spec["arch"])
+    model = get(spec["family"])(Geometry(**spec["geometry"]), **spec["arch"])
+    model.task = spec.get("task")
+    return model
 
 
 def save(model: VectorField, path) -> None:
@@ -205,7 +227,7 @@ def load(path, map_location="cpu") -> VectorField:
 
 
 __all__ = ["FAMILIES", "GROUP", "ENV", "FamilyError", "registry", "origin", "names", "resolve",
-           "get", "supports", "build", "build_from_spec", "save", "load",
+           "get", "supports", "build", "check", "build_from_spec", "save", "load",
            "SymODEN", "Unstructured", "Dissipative", "Naive", "Geometric", "HNN", "LNN", "DeLaN",
            "UnsupportedTask"]
 

@@ -118,9 +118,13 @@ class VectorField(nn.Module):
     def n_params(self) -> int:
         return sum(p.numel() for p in self.parameters())
 
+    task: str | None = None
+    """The name of the task it was built for (`symoden_bench.models.build` sets it)."""
+
     def spec(self) -> dict:
         """What rebuilds this model (with `symoden_bench.models.build_from_spec`)."""
-        return {"family": self.family, "geometry": asdict(self.geometry), "arch": self.arch}
+        spec = {"family": self.family, "geometry": asdict(self.geometry), "arch": self.arch}
+        return {**spec, "task": self.task} if self.task else spec
 
 
 def tracked(y: torch.Tensor) -> torch.Tensor:

@@ -59,6 +59,8 @@ class MLP(nn.Module):
 
     def __init__(self, in_dim: int, hidden: tuple[int, ...], out_dim: int, gain: float = 1.0):
         super().__init__()
+        if not all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in hidden):
+            raise ValueError(f"hidden widths must be integers >= 1, got {list(hidden)}")
         dims = (in_dim, *hidden, out_dim)
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:]))
         for layer in self.layers:
