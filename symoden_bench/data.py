@@ -38,6 +38,9 @@ from symoden_bench import systems, tasks
 from symoden_bench.tasks import Task
 from symoden_bench._io import atomic_path
 
+__all__ = ["Dataset", "Split", "Windows", "CacheError", "SPLITS", "MAX_N_TRAIN", "MAX_SEED",
+           "generate", "load", "cache_key", "cache_path", "default_cache_dir"]
+
 FORMAT = 1
 """Version of the generation procedure and file layout; bump it when either changes."""
 
@@ -153,8 +156,9 @@ def _rollouts(task: Task, q0, v0, controls, points: int, name: str, progress) ->
                  t=task.dt * np.arange(points), n_ic=n_ic)
 
 
-def generate(task: Task, n_train: int = 64, seed: int = 0, progress=None) -> Dataset:
+def generate(task: Task | str, n_train: int = 64, seed: int = 0, progress=None) -> Dataset:
     """Generate the dataset (no cache). ``progress``: a tqdm-like bar advanced once per split."""
+    task = tasks.get(task)
     _check_sizes(n_train, seed)
     q_tr, v_tr = task.sample_initial(_rng(seed, TRAIN_STREAM), max(n_train, MIN_STREAM))
     q_tr, v_tr = q_tr[:n_train], v_tr[:n_train]
@@ -182,8 +186,9 @@ def _check_sizes(n_train, seed):
             raise ValueError(f"{label} must be an integer >= {least} and <= {most}, got {value!r}")
 
 
-def cache_key(task: Task, n_train: int, seed: int) -> str:
+def cache_key(task: Task | str, n_train: int, seed: int) -> str:
     """SHA-256 of everything that determines the dataset's bytes."""
+    task = tasks.get(task)
     h = hashlib.sha256()
     h.update(json.dumps({"format": FORMAT, "min_stream": MIN_STREAM, "task": task.spec(),
                          "n_train": int(n_train), "seed": int(seed),
@@ -212,7 +217,9 @@ def default_cache_dir() -> Path:
     return Path(base) / "symoden-bench"
 
 
-def cache_path(task: Task, n_train: int, seed: int, cache_dir=None) -> Path:
+def cache_path(task: Task | str, n_train: int, seed: int, cache_dir=None) -> Path:
+    """Where the cache keeps the dataset of ``task``, ``n_train``, ``seed``."""
+    task = tasks.get(task)
     _check_sizes(n_train, seed)
     key = cache_key(task, n_train, seed)
     folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()

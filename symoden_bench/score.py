@@ -24,6 +24,10 @@ import torch
 from symoden_bench import data, metrics, tasks
 
 
+__all__ = ["score_model", "score_predictions", "score_run", "template", "write_predictions",
+           "read_predictions", "load_field", "describe", "check_finite"]
+
+
 class _Field(torch.nn.Module):
     """A plain callable f(x, u) -> dx/dt as a module (integrated in float64)."""
 

@@ -89,7 +89,11 @@ class Task:
         return self.sys.observe(q, v, self.observation)
 
     def unobserve(self, x):
-        """States (q, v) of observations x; angles from atan2(sin, cos)."""
+        """States (q, v) of observations x (..., obs_dim); angles from atan2(sin, cos)."""
+        shape = tuple(getattr(x, "shape", np.shape(x)))
+        if not shape or shape[-1] != self.obs_dim:
+            raise ValueError(f"{self.name}: x must have shape (..., {self.obs_dim}) "
+                             f"({', '.join(self.obs_names)}), got {shape}")
         return self.sys.unobserve(x, self.observation)
 
     def energy(self, x):

@@ -344,3 +344,64 @@ def test_bfloat16_without_hardware_warns_and_a_preset_falls_back(monkeypatch, ca
     assert all(s.config.dtype == "float32" for s in preset.runs())
     err = capsys.readouterr().err
     assert err.count("falls back to float32") == 1
+
+
+# --- 15. every public function takes a task's name, and checks its arrays' shapes ---------------
+
+def _task_calls():
+    """A call with a task's name (and small sizes) for every public function that takes a task."""
+    from symoden_bench import data
+    tpl = score.template("pendulum-embed", n_train=4)
+    preds = {k: np.repeat(tpl[k]["x0"][:, None], tpl[k]["shape"][1], axis=1)
+             for k in ("train", "test", "prediction")}
+    return {
+        ("models", "supports"): lambda: models.supports("symoden", "cartpole"),
+        ("models", "build"): lambda: models.build("symoden", "cartpole"),
+        ("models", "check"): lambda: models.check("lnn", "acrobot"),
+        ("data", "generate"): lambda: data.generate("pendulum-embed", n_train=4),
+        ("data", "load"): lambda: data.load("pendulum-embed", n_train=4),
+        ("data", "cache_key"): lambda: data.cache_key("pendulum-embed", 4, 0),
+        ("data", "cache_path"): lambda: data.cache_path("pendulum-embed", 4, 0),
+        ("score", "template"): lambda: score.template("pendulum-embed", n_train=4),
+        ("score", "score_predictions"): lambda: score.score_predictions(preds, "pendulum-embed",
+                                                                        n_train=4),
+        ("score", "score_model"): lambda: score.score_model(
+            lambda x, u: torch.zeros_like(x), "pendulum-embed", n_train=4),
+    }
+
+
+def test_every_public_function_that_takes_a_task_takes_its_name():
+    import inspect
+
+    from symoden_bench import data, systems, tasks
+    calls = _task_calls()
+    taking = {(m.__name__.rsplit(".", 1)[1], n) for m in (systems, tasks, models, data, score)
+              for n in m.__all__ if inspect.isfunction(getattr(m, n))
+              and "task" in inspect.signature(getattr(m, n)).parameters}
+    assert taking == set(calls)                  # a new function joins this list
+    for key, call in calls.items():
+        call()                                   # no AttributeError from a str
+
+
+@pytest.mark.parametrize("name", ["pendulum", "cartpole", "acrobot", "cartpole-fa", "acrobot-fa"])
+def test_every_analytic_method_names_the_shape_it_needs(name):
+    from symoden_bench import systems
+    from symoden_bench.systems.base import _CHECKED, _WIDTHS
+    s = systems.load(name)
+    for method, args in _CHECKED.items():
+        widths = {a: getattr(s, _WIDTHS[a]) for a in args}
+        good = [np.zeros((3, widths[a])) for a in args]
+        getattr(s, method)(*good)
+        for k, a in enumerate(args):
+            bad = list(good)
+            bad[k] = np.zeros((3, widths[a] + 1))
+            with pytest.raises(ValueError, match=rf"{method}: {a} must have shape \(\.\.\., "
+                                                 rf"{widths[a]}\), got \(3, {widths[a] + 1}\)"):
+                getattr(s, method)(*bad)
+
+
+def test_a_tasks_observation_of_the_wrong_width_is_named():
+    from symoden_bench import tasks
+    t = tasks.get("cartpole")
+    with pytest.raises(ValueError, match=r"cartpole: x must have shape \(\.\.\., 5\) \(x, cos "):
+        t.energy(np.zeros((4, 6)))

@@ -8,6 +8,7 @@ so the XML file is the one place they are written, and implement `mass_matrix`, 
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import re
@@ -69,6 +70,29 @@ def _as_batch(name: str, a, width: int) -> np.ndarray:
     return arr
 
 
+# the arrays of each analytic method, and the width of their last axis: a wrong one is a
+# ValueError naming the shape, not a broadcast into nonsense (or an IndexError deep inside)
+_WIDTHS = {"q": "nq", "v": "nq", "p": "nq", "u": "nu"}
+_CHECKED = {"mass_matrix": "q", "potential": "q", "bias": "qv", "input_matrix": "q",
+            "inverse_mass_matrix": "q", "momentum": "qv", "velocity": "qp", "kinetic": "qv",
+            "energy": "qv", "hamiltonian": "qp", "acceleration": "qvu", "observe": "qv",
+            "mj_energy": "qv", "mj_mass_matrix": "q", "mj_bias": "qv", "mj_input_matrix": "q"}
+
+
+def _shape_checked(method, names: str):
+    @functools.wraps(method)
+    def checked(self, *args, **kwargs):
+        for name, a in zip(names, args):
+            width = getattr(self, _WIDTHS[name])
+            shape = tuple(getattr(a, "shape", np.shape(a)))
+            if not shape or shape[-1] != width:
+                raise ValueError(f"{self.name}.{method.__name__}: {name} must have shape "
+                                 f"(..., {width}), got {shape}")
+        return method(self, *args, **kwargs)
+    checked._shape_checked = True
+    return checked
+
+
 class System:
     """A mechanical system with generalised coordinates q (nq,), velocities v = dq/dt (nq,),
     and nu control inputs u entering as g(q) u.
@@ -85,6 +109,14 @@ class System:
     """Per coordinate: True for an angle (lives on S^1), False for a translation (on R)."""
     controls: ClassVar[tuple[str, ...]]
     """Names of the control inputs, in u order (the MJCF actuator order)."""
+
+    def __init_subclass__(cls, **kwargs):
+        """Every analytic method of every system checks its arrays' last axis (`_CHECKED`)."""
+        super().__init_subclass__(**kwargs)
+        for name, args in _CHECKED.items():
+            method = cls.__dict__.get(name)
+            if method is not None and not getattr(method, "_shape_checked", False):
+                setattr(cls, name, _shape_checked(method, args))
 
     def __init__(self, xml_path: str | os.PathLike | None = None):
         path = Path(xml_path) if xml_path is not None else mjcf_dir() / f"{self.name}.xml"
@@ -400,3 +432,8 @@ class System:
         split = f"R^{len(self.translational)} x T^{len(self.angles)}"
         return (f"<System {self.name}: q = {self.coordinates} on {split}, u = {self.controls}, "
                 f"timestep {self.timestep} s, {self.xml_path.name}>")
+
+
+for _name, _args in _CHECKED.items():
+    if _name in System.__dict__:
+        setattr(System, _name, _shape_checked(System.__dict__[_name], _args))
