@@ -39,7 +39,8 @@ from symoden_bench.tasks import Task
 from symoden_bench._io import atomic_path
 
 __all__ = ["Dataset", "Split", "Windows", "CacheError", "SPLITS", "MAX_N_TRAIN", "MAX_SEED",
-           "generate", "load", "cache_key", "cache_path", "default_cache_dir"]
+           "generate", "load", "cache_key", "cache_path", "default_cache_dir",
+           "observation_noise"]
 
 FORMAT = 1
 """Version of the generation procedure and file layout; bump it when either changes."""
@@ -48,7 +49,7 @@ MIN_STREAM = 1024
 """Training initial conditions are drawn as (at least) this many rows of one stream and the first
 ``n_train`` kept: every size up to it is nested in every larger one."""
 
-TRAIN_STREAM, TEST_STREAM = 0, 1
+TRAIN_STREAM, TEST_STREAM, NOISE_STREAM = 0, 1, 2
 SPLITS = ("train", "test", "prediction")
 _ARRAYS = ("x", "u", "q", "v")
 
@@ -165,10 +166,32 @@ def generate(task: Task | str, n_train: int = 64, seed: int = 0, progress=None) 
     q_te, v_te = task.sample_initial(_rng(seed, TEST_STREAM), task.n_test)
     zero = [(0.0,) * task.nu]
     train = _rollouts(task, q_tr, v_tr, task.controls, task.points, "train", progress)
+    if task.condition is not None and task.condition.noise:
+        train = observation_noise(task, train, task.condition.noise, _rng(seed, NOISE_STREAM))
     test = _rollouts(task, q_te, v_te, task.controls, task.points, "test", progress)
     pred = _rollouts(task, q_tr, v_tr, zero, task.prediction_points, "prediction", progress)
     return Dataset(task=task, n_train=n_train, seed=seed, train=train, test=test, prediction=pred,
                    key=cache_key(task, n_train, seed), sha256=_checksum(train, test, pred))
+
+
+def observation_noise(task: Task | str, split: Split, level: float, rng) -> Split:
+    """``split`` with Gaussian noise on its observations x: per coordinate of (q, v) (of (q, p)
+    for (q, p) data), standard deviation ``level`` times that coordinate's over the split (angles
+    wrapped to (-pi, pi] first); angles are perturbed as angles and embedded again, so that each
+    (cos, sin) pair stays on the circle. Its q and v stay the true states."""
+    task = tasks.get(task)
+    nq = task.nq
+    if task.observation == "qp":
+        z = split.x
+    else:
+        q = split.q.copy()
+        for i in task.sys.angles:
+            q[..., i] = np.pi - (np.pi - q[..., i]) % (2 * np.pi)
+        z = np.concatenate([q, split.v], axis=-1)
+    sigma = level * z.reshape(-1, z.shape[-1]).std(axis=0)
+    noisy = z + sigma * rng.standard_normal(z.shape)
+    x = noisy if task.observation == "qp" else task.observe(noisy[..., :nq], noisy[..., nq:])
+    return dataclasses.replace(split, x=x)
 
 
 MAX_N_TRAIN = 100_000

@@ -154,6 +154,10 @@ def prediction_scores(ds: Dataset, preds: dict) -> dict:
         "mean": float(np.abs(E - E[:, :1]).max(1).mean()),
         "max": float(np.abs(E - E[:, :1]).max()),
         "ground_truth_max": float(np.abs(E_true - E_true[:, :1]).max())}
+    # against the truth's own energy along the same trajectory: for a damped system the truth
+    # loses energy, and a drift from E(0) would count that loss as the model's error
+    gap = np.abs(E - E_true).max(1)
+    out["energy_error_unforced"] = {"mean": float(gap.mean()), "max": float(gap.max())}
     return out
 
 

@@ -65,6 +65,8 @@ def collect(store) -> list[dict]:
             for k, v in m.get("controls_unseen", {}).items():
                 rec[f"controls_{k}_mean"] = v["mean"]
             rec["energy_drift_mean"] = m["energy_drift_unforced"]["mean"]
+            if "energy_error_unforced" in m:          # runs scored since it was added
+                rec["energy_error_mean"] = m["energy_error_unforced"]["mean"]
             if "learned" in m:
                 for k in ("beta", "M_inv_rel_error", "V_rel_error", "g_rel_error"):
                     rec[k] = m["learned"][k]

@@ -177,6 +177,10 @@ def describe(m: dict) -> str:
     d = m["energy_drift_unforced"]
     lines.append(f"  energy drift of unforced predictions: mean {d['mean']:.3g} J, max "
                  f"{d['max']:.3g} J (ground truth {d['ground_truth_max']:.1e} J)")
+    if "energy_error_unforced" in m:
+        e = m["energy_error_unforced"]
+        lines.append(f"  energy error of unforced predictions against the truth's: mean "
+                     f"{e['mean']:.3g} J, max {e['max']:.3g} J")
     if "learned" in m:
         L = m["learned"]
         lines.append(f"  learned vs true (after beta = {L['beta']:.4g}): relative error M^-1 "

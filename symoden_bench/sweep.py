@@ -170,6 +170,22 @@ def _names(where: str, key: str, value, known: tuple[str, ...], kind: str,
     return list(value)
 
 
+def _variants(value) -> tuple[str, ...]:
+    """The task variants (``TASK+CONDITION``) that ``sweep.tasks`` names."""
+    return tuple(v for v in value if isinstance(v, str) and "+" in v) \
+        if isinstance(value, list) else ()
+
+
+def _task_names(where: str, value):
+    """``sweep.tasks`` with each variant checked (an unknown condition named in one line)."""
+    for v in _variants(value):
+        try:
+            tasks.get(v)
+        except KeyError as e:
+            raise PresetError(f"{where}: key 'sweep.tasks': {e.args[0]}") from None
+    return value
+
+
 def _family(where: str, key: str, name) -> str:
     """The registered name of family ``name`` (a name or 'module:Class'), as a PresetError."""
     try:
@@ -237,7 +253,8 @@ def from_dict(raw: dict, name: str, source: str, force: bool = False) -> Preset:
                 _int_list(source, f"arch.{family}.{key}", value, 1)
     preset = Preset(
         name=name, source=source, description=sw.get("description", ""),
-        tasks=_names(source, "sweep.tasks", sw["tasks"], tasks.names(ablations=True), "task",
+        tasks=_names(source, "sweep.tasks", _task_names(source, sw["tasks"]),
+                     tasks.names(ablations=True) + _variants(sw["tasks"]), "task",
                      every=tasks.names()),
         models=_names(source, "sweep.models", _families(source, sw["models"]), models.names(),
                       "family"),

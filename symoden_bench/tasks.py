@@ -13,8 +13,9 @@ of every dataset's name: a change that alters generated data bumps it.
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -24,6 +25,38 @@ PI = math.pi
 _PAIRS = ((0.0, 0.0), (0.0, 1.0), (0.0, -1.0), (0.0, 2.0), (0.0, -2.0),
           (1.0, 0.0), (-1.0, 0.0), (2.0, 0.0), (-2.0, 0.0))
 _SCALARS = ((-2.0,), (-1.0,), (0.0,), (1.0,), (2.0,))
+
+
+@dataclass(frozen=True)
+class Condition:
+    """A change to a task's data, named in its variant's id (``cartpole+noise1pct-v1``).
+
+    ``noise``: Gaussian noise on the training observations only, its standard deviation this
+    fraction of each coordinate's standard deviation over the training data (q, v; q, p for
+    (q, p) data; angles wrapped to (-pi, pi] and perturbed as angles, then embedded again, so
+    that every (cos, sin) pair stays on the circle). ``decay``: linear joint damping on every
+    joint, D = decay * diag(M(q = 0)), 1/s: alone, it slows a free joint's velocity at this rate
+    (the system itself changes, so every split, test and prediction too, is of the damped
+    system). ``version`` is the variant's: a change that alters its data bumps it."""
+
+    name: str
+    noise: float = 0.0
+    decay: float = 0.0
+    version: int = 1
+    description: str = ""
+
+
+CONDITIONS = {c.name: c for c in (
+    Condition("noise1pct", noise=0.01, description="training observations with Gaussian noise "
+              "of 1% of each coordinate's standard deviation"),
+    Condition("noise5pct", noise=0.05, description="training observations with Gaussian noise "
+              "of 5% of each coordinate's standard deviation"),
+    Condition("friction-low", decay=0.1, description="joint damping D = 0.1/s diag(M(0)) on "
+              "every joint"),
+    Condition("friction-high", decay=0.5, description="joint damping D = 0.5/s diag(M(0)) on "
+              "every joint"),
+)}
+"""The conditions by name; ``tasks.get("cartpole+noise1pct")`` is task 3 under the first."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +86,7 @@ class Task:
     description: str = ""
     annulus: tuple[float, float] | None = None
     ablation: bool = False
+    condition: Condition | None = None
 
     @property
     def id(self) -> str:
@@ -61,7 +95,22 @@ class Task:
 
     @property
     def sys(self) -> systems.System:
-        return systems.load(self.system)
+        """The system (damped where the task's condition says so)."""
+        return systems.load(self.system, self.damping)
+
+    @functools.cached_property
+    def damping(self) -> tuple[float, ...] | None:
+        """The condition's joint damping (nq,), or None: D = decay * diag(M(q = 0))."""
+        if self.condition is None or not self.condition.decay:
+            return None
+        base = systems.load(self.system)
+        M0 = base.mass_matrix(np.zeros((1, base.nq)))[0]
+        return tuple(float(self.condition.decay * M0[i, i]) for i in range(base.nq))
+
+    @property
+    def base(self) -> "Task":
+        """The task without its condition."""
+        return get(self.name.split("+")[0])
 
     @property
     def nq(self) -> int:
@@ -116,8 +165,12 @@ class Task:
         return q0, v0
 
     def spec(self) -> dict:
-        """Everything that defines the task, as plain JSON-able data."""
-        return asdict(self)
+        """Everything that defines the task, as plain JSON-able data (a clean task's as before
+        conditions existed, so that its datasets' keys are unchanged)."""
+        d = asdict(self)
+        if self.condition is None:
+            del d["condition"]
+        return d
 
 
 _BOX_ACROBOT = ((-PI, PI), (-PI, PI))
@@ -157,11 +210,44 @@ def names(ablations: bool = False) -> tuple[str, ...]:
     return tuple(t.name for t in _TASKS if ablations or not t.ablation)
 
 
+def conditions() -> tuple[str, ...]:
+    """The names of the conditions (`CONDITIONS`) a task's name may carry after a ``+``."""
+    return tuple(CONDITIONS)
+
+
+@functools.lru_cache(maxsize=None)
+def variant(task: str | Task, condition: str) -> Task:
+    """``task`` under ``condition`` (a name of `CONDITIONS`): ``TASK+CONDITION``."""
+    base = get(task)
+    if base.condition is not None:
+        raise KeyError(f"task {base.name!r} already has a condition")
+    if condition not in CONDITIONS:
+        raise KeyError(f"unknown condition {condition!r}; known conditions: "
+                       f"{', '.join(CONDITIONS)}")
+    c = CONDITIONS[condition]
+    if c.noise and base.annulus is not None:
+        raise KeyError(f"condition {condition!r} is for the benchmark's tasks, not {base.name}")
+    return replace(base, name=f"{base.name}+{c.name}", version=c.version, condition=c,
+                   description=f"{base.description}; {c.description}")
+
+
 def get(name: str | Task) -> Task:
-    """The task called ``name``, or its versioned id (``pendulum-embed-v1``); a `Task` is
-    returned as it is."""
+    """The task called ``name``, or its versioned id (``pendulum-embed-v1``), optionally under a
+    condition (``cartpole+noise1pct``, ``cartpole+noise1pct-v1``); a `Task` is returned as it
+    is."""
     if isinstance(name, Task):
         return name
+    if not isinstance(name, str):
+        raise KeyError(f"a task is a name such as 'cartpole', got {name!r}")
+    if "+" in name:
+        stem, _, version = name.rpartition("-v")
+        if not stem or not version.isdigit():
+            stem, version = name, None
+        base, _, condition = stem.partition("+")
+        task = variant(base, condition)
+        if version is not None and version != str(task.version):
+            raise KeyError(f"unknown task {name!r}: {task.name} is {task.id}")
+        return task
     task = _REGISTRY.get(name)
     if task is None:
         base, _, version = name.rpartition("-v")
@@ -172,4 +258,4 @@ def get(name: str | Task) -> Task:
     return task
 
 
-__all__ = ["Task", "get", "names"]
+__all__ = ["Task", "Condition", "CONDITIONS", "get", "names", "conditions", "variant"]

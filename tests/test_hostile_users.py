@@ -355,6 +355,8 @@ def _task_calls():
     preds = {k: np.repeat(tpl[k]["x0"][:, None], tpl[k]["shape"][1], axis=1)
              for k in ("train", "test", "prediction")}
     return {
+        ("tasks", "variant"): lambda: __import__("symoden_bench.tasks").tasks.variant(
+            "cartpole", "noise1pct"),
         ("models", "supports"): lambda: models.supports("symoden", "cartpole"),
         ("models", "build"): lambda: models.build("symoden", "cartpole"),
         ("models", "check"): lambda: models.check("lnn", "acrobot"),
@@ -362,6 +364,9 @@ def _task_calls():
         ("data", "load"): lambda: data.load("pendulum-embed", n_train=4),
         ("data", "cache_key"): lambda: data.cache_key("pendulum-embed", 4, 0),
         ("data", "cache_path"): lambda: data.cache_path("pendulum-embed", 4, 0),
+        ("data", "observation_noise"): lambda: data.observation_noise(
+            "pendulum-embed", data.load("pendulum-embed", n_train=4).train, 0.01,
+            np.random.default_rng(0)),
         ("score", "template"): lambda: score.template("pendulum-embed", n_train=4),
         ("score", "score_predictions"): lambda: score.score_predictions(preds, "pendulum-embed",
                                                                         n_train=4),
@@ -376,7 +381,8 @@ def test_every_public_function_that_takes_a_task_takes_its_name():
     from symoden_bench import data, systems, tasks
     calls = _task_calls()
     taking = {(m.__name__.rsplit(".", 1)[1], n) for m in (systems, tasks, models, data, score)
-              for n in m.__all__ if inspect.isfunction(getattr(m, n))
+              for n in m.__all__
+              if callable(getattr(m, n)) and not inspect.isclass(getattr(m, n))
               and "task" in inspect.signature(getattr(m, n)).parameters}
     assert taking == set(calls)                  # a new function joins this list
     for key, call in calls.items():

@@ -44,12 +44,21 @@ def _seeds(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected integers such as 0,1,2, got {text!r}") from None
 
 
+def _task(text: str) -> str:
+    from symoden_bench import tasks
+    try:
+        return tasks.get(text).name
+    except KeyError as e:
+        raise argparse.ArgumentTypeError(e.args[0]) from None
+
+
 def _task_and_family(sp, family=None) -> None:
     """Add ``--task`` (required) and, with ``family`` (True: required; a name: its default),
     ``--model``."""
     from symoden_bench import models, tasks
-    sp.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK",
-                    help=f"one of: {', '.join(tasks.names(True))}")
+    sp.add_argument("--task", required=True, type=_task, metavar="TASK",
+                    help=f"one of: {', '.join(tasks.names(True))}; or TASK+CONDITION, a "
+                         f"condition of {', '.join(tasks.conditions())}")
     if family:
         default = None if family is True else family
         sp.add_argument("--model", required=default is None, default=default, metavar="FAMILY",
@@ -294,7 +303,8 @@ def render(r) -> None:
     from symoden_bench import tasks
     r.description = ("Render a test trajectory of a task from MuJoCo off-screen, optionally with "
                      "a trained model's open-loop prediction as a translucent ghost.")
-    r.add_argument("--task", required=True, choices=tasks.names(True), metavar="TASK")
+    r.add_argument("--task", required=True, type=_task, metavar="TASK",
+                   help=f"one of: {', '.join(tasks.names(True))}, or TASK+CONDITION")
     r.add_argument("--run", metavar="RUN_DIR", help="draw this run's prediction as a ghost")
     r.add_argument("--index", type=int, default=0, help="test trajectory (default: 0)")
     r.add_argument("--steps", type=_count(1), help="steps of dt (default: the prediction length)")

@@ -24,17 +24,19 @@ def names() -> tuple[str, ...]:
     return tuple(_REGISTRY)
 
 
-def load(name: str) -> System:
-    """The system called ``name`` (one instance per name and process: it holds a MuJoCo model
-    and a rollout thread pool)."""
+def load(name: str, damping: tuple[float, ...] | None = None) -> System:
+    """The system called ``name``, with linear joint damping ``damping`` (nq,; N s/m or
+    N m s/rad) where given: a variant of the same MJCF file (one instance per name, damping and
+    process: it holds a MuJoCo model and a rollout thread pool)."""
     if name not in _REGISTRY:
         raise KeyError(f"unknown system {name!r}; known systems: {', '.join(_REGISTRY)}")
-    return _load(name)
+    key = None if damping is None or not any(damping) else tuple(float(b) for b in damping)
+    return _load(name, key)
 
 
 @lru_cache(maxsize=None)
-def _load(name: str) -> System:
-    return _REGISTRY[name]()
+def _load(name: str, damping: tuple[float, ...] | None = None) -> System:
+    return _REGISTRY[name](damping=damping)
 
 
 __all__ = ["System", "ModelFileError", "load", "names", "mjcf_dir", "mjcf_files",

@@ -74,7 +74,7 @@ def _as_batch(name: str, a, width: int) -> np.ndarray:
 # ValueError naming the shape, not a broadcast into nonsense (or an IndexError deep inside)
 _WIDTHS = {"q": "nq", "v": "nq", "p": "nq", "u": "nu"}
 _CHECKED = {"mass_matrix": "q", "potential": "q", "bias": "qv", "input_matrix": "q",
-            "inverse_mass_matrix": "q", "momentum": "qv", "velocity": "qp", "kinetic": "qv",
+            "friction": "v", "inverse_mass_matrix": "q", "momentum": "qv", "velocity": "qp", "kinetic": "qv",
             "energy": "qv", "hamiltonian": "qp", "acceleration": "qvu", "observe": "qv",
             "mj_energy": "qv", "mj_mass_matrix": "q", "mj_bias": "qv", "mj_input_matrix": "q"}
 
@@ -118,7 +118,8 @@ class System:
             if method is not None and not getattr(method, "_shape_checked", False):
                 setattr(cls, name, _shape_checked(method, args))
 
-    def __init__(self, xml_path: str | os.PathLike | None = None):
+    def __init__(self, xml_path: str | os.PathLike | None = None,
+                 damping: tuple[float, ...] | None = None):
         path = Path(xml_path) if xml_path is not None else mjcf_dir() / f"{self.name}.xml"
         if not path.is_file():
             raise ModelFileError(f"MJCF file of system {self.name!r} not found: {path}")
@@ -129,6 +130,9 @@ class System:
         self.xml_path = path
         self.model = model
         self._check_model()
+        self.damping = np.zeros(model.nv)
+        if damping is not None and np.any(np.asarray(damping) != 0):
+            model = self.model = self._damped(path, damping)
         # an unstable step must surface as non-finite states (simulate raises), not as MuJoCo's
         # silent reset of the state to the model's default
         model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
@@ -166,6 +170,25 @@ class System:
             problems.append("every actuator must be a plain motor on a joint")
         if problems:
             raise ModelFileError(f"{where}: " + "; ".join(problems))
+
+    def _damped(self, path: Path, damping) -> mujoco.MjModel:
+        """The MJCF model with linear joint damping ``damping`` (nq,), N s/m or N m s/rad: a
+        variant compiled through MuJoCo's MjSpec from the same file, which stays unchanged."""
+        d = np.asarray(damping, dtype=np.float64)
+        if d.shape != (self.model.nv,) or not np.all(np.isfinite(d)) or np.any(d < 0):
+            raise ValueError(f"{self.name}: damping must be {self.model.nv} finite numbers >= 0, "
+                             f"got {damping!r}")
+        spec = mujoco.MjSpec.from_file(str(path))
+        for joint, b in zip(spec.joints, d):
+            coefficients = np.zeros_like(np.asarray(joint.damping, dtype=np.float64))
+            coefficients.flat[0] = b                    # the linear term of the polynomial
+            joint.damping = coefficients
+        model = spec.compile()
+        if not np.allclose(model.dof_damping, d, rtol=0, atol=0):
+            raise ModelFileError(f"{path}: the damped variant's dof_damping is "
+                                 f"{model.dof_damping}, not {d}")
+        self.damping = d
+        return model
 
     def _read_parameters(self) -> None:
         """Read the physical parameters from ``self.model`` (subclasses)."""
@@ -230,9 +253,14 @@ class System:
         """H(q, p) = p^T M^-1(q) p / 2 + V(q), shape (...), J."""
         return 0.5 * (p * self.velocity(q, p)).sum(-1) + self.potential(q)
 
+    def friction(self, v):
+        """The joints' damping force D v, shape (..., nq) (D = diag(``damping``), zero unless
+        the system was loaded with damping): MuJoCo's ``-qfrc_passive``."""
+        return v * _xp.constant_like(self.damping, v, ()) if self.damping.any() else v * 0
+
     def acceleration(self, q, v, u):
-        """dv/dt = M^-1(q) (g(q) u - bias(q, v)), shape (..., nq); u of shape (..., nu)."""
-        force = (self.input_matrix(q) @ u[..., None])[..., 0] - self.bias(q, v)
+        """dv/dt = M^-1(q) (g(q) u - bias(q, v) - D v), shape (..., nq); u of shape (..., nu)."""
+        force = (self.input_matrix(q) @ u[..., None])[..., 0] - self.bias(q, v) - self.friction(v)
         return _xp.solve(self.mass_matrix(q), force)
 
     # --- observations -------------------------------------------------------------------------
