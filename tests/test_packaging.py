@@ -24,7 +24,7 @@ def test_wheel_carries_packages_models_and_script(wheel):
     for xml in ("pendulum", "cartpole", "acrobot", "cartpole-fa", "acrobot-fa", "scene"):
         assert f"symoden_bench/mjcf/{xml}.xml" in names
     assert "baselines/__init__.py" in names and "symoden_bench/systems/base.py" in names
-    for preset in ("smoke", "quick", "paper", "sizes", "tau", "hnn"):
+    for preset in ("smoke", "quick", "paper", "sizes", "tau", "hnn", "stress"):
         assert f"symoden_bench/presets/{preset}.toml" in names
     entry = next(n for n in names if n.endswith("entry_points.txt"))
     assert "symoden-bench = symoden_bench.cli:main" in zipfile.ZipFile(wheel).read(entry).decode()

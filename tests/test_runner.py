@@ -28,11 +28,16 @@ def test_presets_load_and_expand():
     for name in sweep.names():
         assert sweep.load(name).runs()
     paper = sweep.load("paper").runs()
-    # tasks 1-4 x the paper's families (no geometric on task 1) x 3 seeds = 15 x 3
-    assert len(paper) == 45
+    # tasks 1-4 x the paper's families (no geometric on task 1) x 3 seeds = 15 x 3, and ours:
+    # dissipative on tasks 1-4, LNN and DeLaN on tasks 2-4 (10 x 3)
+    assert len(paper) == 75
     assert all(r.config.epochs == 1000 and r.config.n_train == 64 and r.config.tau == 3
                for r in paper)
-    assert len({r.id for r in paper}) == 45
+    assert len({r.id for r in paper}) == 75
+    stress = sweep.load("stress").runs()
+    # 20 task variants; per condition and seed: 5 families on task 1, 7 on each of tasks 2-4
+    assert len(stress) == 390 and len({r.id for r in stress}) == 390
+    assert {r.config.updates for r in stress} == {500, 100}          # HNN: one batch an epoch
     tau = sweep.load("tau").runs()
     assert [r.config.tau for r in tau] == [1, 2, 3, 4, 5]
     # appendix C: 25 trajectories of 45 points, tau = 1 (the finite difference's counterpart)
@@ -57,7 +62,7 @@ def test_overrides_as_data_are_the_overrides_as_text():
                                 'train.device="cpu"'])
     data = sweep.load("smoke", values={"sweep.tasks": ["cartpole"], "sweep.seeds": [3, 4],
                                        "train.device": "cpu"})
-    assert [s.id for s in data.runs()] == [s.id for s in text.runs()] and len(data.runs()) == 8
+    assert [s.id for s in data.runs()] == [s.id for s in text.runs()] and len(data.runs()) == 14
     with pytest.raises(sweep.PresetError, match="unknown task 'cart pole'"):
         sweep.load("smoke", values={"sweep.tasks": ["cart pole"]})
 

@@ -432,6 +432,11 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
         s = SCENARIOS[sname]
         fams = [f for f in (families or s.families or FAMILIES)
                 if s.families is None or f in s.families]
+        for f in families or ():
+            if f not in fams:
+                skipped.append({"scenario": sname, "family": f, "controller": "-",
+                                "why": "refused", "reason": f"scenario {sname} scores only "
+                                f"{', '.join(s.families)}"})
         ctrls = [c for c in (controllers or s.controllers) if c in s.controllers]
         for fam in fams:
             mr = None if fam == "truth" else found.get((s.model_task, fam))
