@@ -310,7 +310,9 @@ def reference_table(store, preset) -> str:
     records = collect(store)
     cells = [(s.config.task, s.config.model) for s in preset.runs()
              if paper.table_entry(tasks.get(s.config.task).paper_task, s.config.model, "test")]
-    return compact_table(headline(aggregate(records), records), cells)
+    head = [r for r in headline(aggregate(records), records)
+            if r["mean"] is not None or r["paper_mean"] is not None]
+    return compact_table(head, cells)
 
 
 def _table_md(headers, rows, marks=None) -> str:

@@ -276,13 +276,16 @@ def open_store(out, create: bool = True) -> Path:
 
 def _sweeps_problem(sweeps) -> str | None:
     """What is wrong with store.json's ``sweeps``, or None: a list of objects, each with a
-    ``preset`` name, a ``spec`` object and a list of ``runs`` ids."""
+    ``preset`` name and a list of ``runs`` ids (and, as `add_sweep` writes it, a ``spec``
+    object)."""
     if not isinstance(sweeps, list):
         return f"key 'sweeps' must be a list of sweeps, got {sweeps!r:.60}"
     for i, sw in enumerate(sweeps):
         if not isinstance(sw, dict):
             return f"sweeps[{i}] must be an object, got {sw!r:.60}"
         for key, kind in (("preset", str), ("spec", dict), ("runs", list)):
+            if key == "spec" and key not in sw:
+                continue
             if not isinstance(sw.get(key), kind):
                 return (f"sweeps[{i}]: key {key!r} must be a {kind.__name__}, got "
                         f"{sw.get(key, 'nothing')!r:.60}")

@@ -75,7 +75,7 @@ def test_overrides_as_data_are_the_overrides_as_text():
     ("[sweep]\ntasks=['pendulum']\nmodels='all'\nseeds=[0]\nn_train=[4]\ntau=[3]\n",
      "unknown task 'pendulum'"),
     ("[sweep]\ntasks='all'\nmodels=['symoden', 'lstm']\nseeds=[0]\nn_train=[4]\ntau=[3]\n",
-     "unknown family 'lstm'"),
+     "unknown model family 'lstm'"),
     ("[sweep]\ntasks='all'\nmodels='all'\nseeds=[0]\nn_train=[4]\n", "missing key sweep.tau"),
     ("[sweep]\ntasks='all'\nmodels='all'\nseeds=[-1]\nn_train=[4]\ntau=[3]\n", "sweep.seeds"),
     ("[sweep]\ntasks='all'\nmodels='all'\nseeds=[0]\nn_train=[4]\ntau=[30]\n", "tau = 30"),
@@ -184,7 +184,7 @@ def test_run_spec_round_trips():
 
 def test_one_sweep_at_a_time_per_store(tmp_path):
     out = open_store(tmp_path / "s")
-    with runner._lock(out):
+    with runner.lock(out):
         with pytest.raises(StoreError, match="another sweep is running"):
             runner.run_sweep(sweep.load("smoke", SMALL), out, progress=False)
     s = runner.run_sweep(sweep.load("smoke", SMALL + ['sweep.models=["naive"]']), out,

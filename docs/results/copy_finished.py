@@ -4,8 +4,8 @@ checkpoints, and rewrite the committed store's report.
     python docs/results/copy_finished.py /root/campaign/stores/paper docs/results/paper
 
 The campaign trains into a store outside the work tree (its checkpoints resume there); this
-copies store.json and every run whose result.json is finished or diverged, leaving out
-checkpoint.pt and the lock. Runs already in the target keep their files and gain those the
+copies every run whose result.json is finished or diverged, leaving out checkpoint.pt and the
+lock, and adds the source's sweeps to the target's store.json. Runs already in the target keep their files and gain those the
 source wrote later (a preset's control stage runs after the sweep's last training).
 """
 
@@ -35,8 +35,17 @@ def copy_finished(src: Path, dst: Path) -> list[str]:
                 if f.is_file() and f.name not in SKIP and not (target / f.name).exists():
                     shutil.copy2(f, target / f.name)
                     copied.append(f"{d.name}/{f.name}")
-    shutil.copy2(src / "store.json", dst / "store.json")
+    merge_sweeps(src, dst)
     return copied
+
+
+def merge_sweeps(src: Path, dst: Path) -> None:
+    """dst's store.json with src's sweeps after its own (a campaign in a store of its own, such
+    as the new families' cells of the paper store, joins the committed store's sweeps)."""
+    theirs = store.read_json(src / "store.json")
+    ours = store.read_json(dst / "store.json") or {**theirs, "sweeps": []}
+    ours["sweeps"] += [s for s in theirs["sweeps"] if s not in ours["sweeps"]]
+    store.write_json(dst / "store.json", ours)
 
 
 if __name__ == "__main__":
