@@ -13,11 +13,11 @@ from __future__ import annotations
 import torch
 
 from symoden_bench import paper
-from symoden_bench.models.base import Geometry, VectorField, _solve, linearize
+from symoden_bench.models.base import Geometry, VelocityField, _solve, linearize
 from symoden_bench.models.layers import MLP, PositiveDefinite, Scalar
 
 
-class DeLaN(VectorField):
+class DeLaN(VelocityField):
     """x = (y, v) -> (dy/dt, dv/dt). ``L``, ``V``, ``g``: hidden widths of the M (its Cholesky
     factor), potential and input-matrix networks; ``eps`` (kg or kg m^2): M's diagonal floor. Any
     of ``M_fn``, ``V_fn``, ``g_fn`` (modules y -> (B, dof, dof), (B,), (B, dof, nu)) replaces its
@@ -25,8 +25,6 @@ class DeLaN(VectorField):
 
     family = "delan"
     exposes = frozenset({"M", "M_inv", "V", "g", "H"})
-    kinds = frozenset({"embed"})
-    kinds_reason = "it learns from velocities dq/dt, and (q, p) data gives momenta"
 
     def __init__(self, geometry: Geometry, L=(300, 300), V=(50, 50), g=(200, 200), eps=0.01,
                  M_fn=None, V_fn=None, g_fn=None):
@@ -51,30 +49,16 @@ class DeLaN(VectorField):
     def potential(self, y):
         return self.V_net(y)
 
-    def input_matrix(self, y):
-        """g(y), shape (B, dof, nu)."""
-        G = self.geometry
-        return self.g_net(y).reshape(*y.shape[:-1], G.dof, G.nu)
-
     def hamiltonian(self, x):
         """The energy v^T M v / 2 + V, (B,)."""
         y, v = self.geometry.split(x)
         return 0.5 * (v * (self.M_net(y) @ v.unsqueeze(-1)).squeeze(-1)).sum(-1) + self.V_net(y)
 
-    def forward(self, x, u):
-        keep_graph = torch.is_grad_enabled()
-        with torch.enable_grad():
-            out = self._forward(x, u)
-        return out if keep_graph else out.detach()
-
-    def _forward(self, x, u):
+    def acceleration(self, x, y, v, ydot, u):
         G = self.geometry
-        y, v = G.split(x)
-        ydot = G.y_rate(y, v)
         M = linearize(self.M_net, y)
         V = linearize(self.V_net, y)
         Mdot_v = (M.jvp(ydot) @ v.unsqueeze(-1)).squeeze(-1)
         dT_dq = G.dq_from_dy(y, M.vjp(0.5 * v.unsqueeze(-1) * v.unsqueeze(-2)))
         force = (self.input_matrix(y) @ u.unsqueeze(-1)).squeeze(-1)
-        vdot = _solve(M.out, force - Mdot_v + dT_dq - G.dq_from_dy(y, V.grad()))
-        return torch.cat([ydot, vdot], dim=-1)
+        return _solve(M.out, force - Mdot_v + dT_dq - G.dq_from_dy(y, V.grad()))

@@ -13,11 +13,11 @@ from __future__ import annotations
 import torch
 
 from symoden_bench import paper
-from symoden_bench.models.base import Geometry, VectorField, _solve, tracked
+from symoden_bench.models.base import Geometry, VelocityField, _solve, tracked
 from symoden_bench.models.layers import MLP, Scalar
 
 
-class LNN(VectorField):
+class LNN(VelocityField):
     """x = (y, v) -> (dy/dt, dv/dt). ``L``: hidden widths of the Lagrangian network, ``g``: of
     the input matrix. ``kinetic`` (kg or kg m^2): L = network(y, v) + kinetic |v|^2 / 2, so that
     the Hessian d2L/dv2 starts near kinetic * I rather than near 0 or indefinite (ours: a near-
@@ -26,8 +26,6 @@ class LNN(VectorField):
 
     family = "lnn"
     exposes = frozenset({"H", "g"})
-    kinds = frozenset({"embed"})
-    kinds_reason = "it learns from velocities dq/dt, and (q, p) data gives momenta"
 
     def __init__(self, geometry: Geometry, L=(300, 300), g=(200, 200), kinetic=1.0,
                  L_fn=None, g_fn=None):
@@ -47,11 +45,6 @@ class LNN(VectorField):
             return self.L_fn(x)
         v = self.geometry.split(x)[1]
         return self.L_net(x) + 0.5 * self.arch["kinetic"] * (v * v).sum(-1)
-
-    def input_matrix(self, y):
-        """B(y), shape (B, dof, nu)."""
-        G = self.geometry
-        return self.g_net(y).reshape(*y.shape[:-1], G.dof, G.nu)
 
     def _derivatives(self, x, hessian: bool):
         """L, dL/dx (B, obs_dim) and, if ``hessian``, the rows d(dL/dv_j)/dx (B, dof, obs_dim)."""
@@ -74,20 +67,11 @@ class LNN(VectorField):
             E = (v * dL[:, self.geometry.dy:]).sum(-1) - L
         return E if keep_graph else E.detach()
 
-    def forward(self, x, u):
-        keep_graph = torch.is_grad_enabled()
-        with torch.enable_grad():
-            out = self._forward(x, u)
-        return out if keep_graph else out.detach()
-
-    def _forward(self, x, u):
+    def acceleration(self, x, y, v, ydot, u):
         G = self.geometry
-        y, v = G.split(x)
-        ydot = G.y_rate(y, v)
         _, dL, rows = self._derivatives(x, hessian=True)
         H_vv, H_vy = rows[..., G.dy:], rows[..., :G.dy]
         force = (self.input_matrix(y) @ u.unsqueeze(-1)).squeeze(-1)
         rhs = G.dq_from_dy(y, dL[:, :G.dy]) - (H_vy @ ydot.unsqueeze(-1)).squeeze(-1) + force
         # H_vv is symmetric in exact arithmetic; symmetrised so that _solve's closed form applies
-        vdot = _solve(0.5 * (H_vv + H_vv.transpose(-1, -2)), rhs)
-        return torch.cat([ydot, vdot], dim=-1)
+        return _solve(0.5 * (H_vv + H_vv.transpose(-1, -2)), rhs)

@@ -215,6 +215,35 @@ class PhaseSpaceField(VectorField):
         return _solve(self.M_inv_net(y), s)
 
 
+class VelocityField(VectorField):
+    """Skeleton of the families that learn from velocities (the Lagrangian ones): x = (y, v) ->
+    (dy/dt, dv/dt), dy/dt from the embedding's kinematics and dv/dt = `acceleration`, with g(y)
+    from ``g_net``. Their input derivatives need autograd even in evaluation, so the field is
+    computed with gradients on and returned as plain values under ``no_grad``."""
+
+    kinds = frozenset({"embed"})
+    kinds_reason = "it learns from velocities dq/dt, and (q, p) data gives momenta"
+    g_net: nn.Module
+
+    def input_matrix(self, y):
+        """g(y), shape (B, dof, nu)."""
+        G = self.geometry
+        return self.g_net(y).reshape(*y.shape[:-1], G.dof, G.nu)
+
+    def acceleration(self, x, y, v, ydot, u):
+        """dv/dt (B, dof) at x = (y, v), with dy/dt ``ydot`` and controls u."""
+        raise NotImplementedError
+
+    def forward(self, x, u):
+        keep_graph = torch.is_grad_enabled()
+        with torch.enable_grad():
+            G = self.geometry
+            y, v = G.split(x)
+            ydot = G.y_rate(y, v)
+            out = torch.cat([ydot, self.acceleration(x, y, v, ydot, u)], dim=-1)
+        return out if keep_graph else out.detach()
+
+
 def _solve(A, b):
     """A^-1 b for a batch of small SPD matrices A (B, d, d), b (B, d); closed form for d <= 2
     (cheaper than a batched LU at the sizes of these tasks)."""
