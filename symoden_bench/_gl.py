@@ -63,8 +63,8 @@ def choose() -> str:
             reason = (f"MUJOCO_GL={user}, but its library ({_LIBS[backend][1]}) does not load; "
                       f"install it with 'apt-get install -y {PACKAGES[backend]}'")
         elif backend not in (*KNOWN, *_SWITCHES):
-            reason = (f"MUJOCO_GL={user!r} is not a GL backend that MuJoCo and dm_control "
-                      f"both take ({', '.join(KNOWN)}); set MUJOCO_GL=egl, or unset it to let "
+            reason = (f"MUJOCO_GL={user.strip()} is not a GL backend MuJoCo knows with "
+                      f"dm_control ({', '.join(KNOWN)}); set MUJOCO_GL=egl, or unset it to let "
                       f"symoden-bench choose")
         else:
             os.environ["MUJOCO_GL"] = backend      # 'EGL', ' egl': MuJoCo reads only 'egl'

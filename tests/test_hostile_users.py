@@ -239,7 +239,8 @@ def test_a_hand_written_mujoco_gl_breaks_no_command_that_renders_nothing(value):
     assert r.returncode == 0, r.stderr[-1000:]
     warnings = [x for x in r.stderr.splitlines() if x.startswith("warning")]
     if value == "glx":          # MuJoCo's, not dm_control's: GL off, said once
-        assert r.stdout.strip() == "disable" and len(warnings) == 1 and "'glx'" in warnings[0]
+        assert r.stdout.strip() == "disable" and len(warnings) == 1 and "MUJOCO_GL=glx is" in \
+            warnings[0]
     else:
         assert r.stdout.strip() == "egl" and not warnings
 
