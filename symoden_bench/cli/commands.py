@@ -81,11 +81,13 @@ def train(args) -> int:
 
 def evaluate(args) -> int:
     from symoden_bench import store
-    from symoden_bench.train import load_run
 
     # a store's record, or a run's own evaluation under another solver, is never overwritten
+    # (the run's solver read from its config.json: score_run loads the model itself)
     in_store = store.store_of_run(args.run) is not None
-    other_solver = args.solver is not None and args.solver != load_run(args.run).config.solver
+    own = ((store.read_json(Path(args.run) / "config.json") or {}).get("config") or {}).get(
+        "solver", "rk4")
+    other_solver = args.solver is not None and args.solver != own
     return _evaluate_run(args.run, args.solver, beside=in_store or other_solver)
 
 
