@@ -52,7 +52,7 @@ def nearest_turn(q_target, q, angular) -> np.ndarray:
 
 def control_figure(run, names, u_names, path, title: str = "", angular=()) -> Path:
     """Time series of each state and control of a closed-loop run (the paper's figures 4, 8, 10),
-    the target as black reference lines. ``run``: a `symoden_bench.control.ClosedLoop`;
+    the target as black reference lines. ``run``: t (T + 1,), q, v (T + 1, nq), u (T, nu) and q_target (nq,);
     ``angular``: per coordinate, whether it is an angle, whose target line is then drawn at the
     turn (q* + 2 pi k) nearest the run's final value (a link that settles one turn round is
     on target)."""

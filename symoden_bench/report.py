@@ -552,13 +552,13 @@ def write(store, out_dir=None, force: bool = False) -> Path:
     dep = prov.get("dependencies", {})
     machines = Counter(_machine(p["machine"]) for p in provs if p.get("machine"))
     commits = Counter(_commit(p["code"]) for p in provs if p.get("code"))
-    from symoden_bench import control    # here, not at the top: it imports torch
+    from symoden_bench.closedloop import record    # here, not at the top: it imports torch
     c_headers = ["scenario", "controller from", "damping", "success", "time to target (s)",
                  "peak |u|", "effort", "video", "note"]
-    c_rows = [[c["scenario"], c["run"], control.damping_text(c), c.get("success"),
+    c_rows = [[c["scenario"], c["run"], record.law_text(c), c.get("success"),
                _fmt(c.get("time_to_target_s")),
                _fmt(c.get("peak_abs_u")), _fmt(c.get("effort")), ", ".join(c["videos"]) or "-",
-               c.get("error") or c.get("video_error") or ""] for c in controls]
+               c.get("error") or c.get("failure") or c.get("video_error") or ""] for c in controls]
 
     # the report as a list of sections, each rendered to Markdown and to HTML
     sections = [("h1", "symoden-bench report"), ("p", intro)]

@@ -256,20 +256,22 @@ def _run_sweep(preset, out, backend, workers, threads, address, progress, t_star
 
 def control_runs(specs: list[RunSpec], out: Path, *, video: bool = True,
                  progress: bool = True) -> list[str]:
-    """Drive each finished run's control scenario (`symoden_bench.control.SCENARIO_OF_TASK`)
-    with the energy-shaping controller of its learned model, for the families that expose V and
-    g: ``control-SCENARIO.json`` (the summary), ``control-SCENARIO.png`` and, with ``video``,
+    """Drive each finished run's paper scenario (`symoden_bench.closedloop.scenarios.of_task`)
+    with its default controller, energy shaping, built from its learned model, for the families
+    that have an energy and g: ``control-SCENARIO.json`` (the summary), ``control-SCENARIO.png`` and, with ``video``,
     ``SCENARIO.mp4`` (the model's open-loop prediction as the ghost) in the run's folder. Runs
     with a control result are left alone. A controller that diverges, or a video that cannot be
     rendered (no GL), is recorded in the json and the sweep goes on. Returns the ids done now."""
-    from symoden_bench import control, models
+    from symoden_bench import models
+    from symoden_bench.closedloop import record, scenarios
+    from symoden_bench.closedloop.model import capabilities_of
     from symoden_bench.train import load_run
 
     todo = []
     for s in specs:
-        name = control.SCENARIO_OF_TASK.get(s.config.task)
+        name = scenarios.of_task(s.config.task)
         d = out / "runs" / s.id
-        if name is None or not {"V", "g"} <= models.get(s.config.model).exposes:
+        if name is None or "shaping" not in capabilities_of(models.get(s.config.model).exposes):
             continue
         if (run_state(d) or {}).get("status") != "finished":
             continue
@@ -290,11 +292,11 @@ def control_runs(specs: list[RunSpec], out: Path, *, video: bool = True,
             set_aside(out, d, f"its model cannot be loaded for control ({type(e).__name__}: {e})")
             continue
         try:
-            result = control.run_scenario(name, model=run.model)
-        except Exception as e:        # a diverging or singular controller: recorded, go on
-            control.record_error(d, name, e)
+            result = record.run_scenario(name, model=run.model)
+        except Exception as e:        # a model that cannot drive it: recorded, go on
+            record.record_error(d, name, e)
         else:
-            control.record(result, name, run_dir=d, plot=True, video=video or None,
+            record.record(result, name, run_dir=d, plot=True, video=video or None,
                            model=run.model, title=f"{name} ({run.config.model}, {spec_id})",
                            render_errors="record")
         if bar is not None:

@@ -199,24 +199,25 @@ def evaluate(e) -> None:
 
 
 def control(c) -> None:
-    from symoden_bench import control
-    c.description = ("Synthesise the energy-shaping controller of a scenario from the analytic "
-                     "model, or from a trained SymODEN (--run), and run it in closed loop on the "
-                     "MJCF system. Exit status 0 when the target is reached and held.")
+    from symoden_bench.closedloop import scenarios
+    paper = {scenarios.SCENARIOS[n].model_task: n for n in scenarios.tagged("paper")}
+    c.description = ("Run a control scenario once, from its start without perturbation, on the "
+                     "MJCF system: its default controller (or --controller) built from the "
+                     "analytic model, or from a trained model (--run). Exit status 0 when the "
+                     "target is reached and held over the episode's last second.")
     which = c.add_mutually_exclusive_group(required=True)
-    which.add_argument("--scenario", choices=list(control.SCENARIOS), metavar="NAME",
-                       help=f"one of: {', '.join(control.SCENARIOS)}")
-    which.add_argument("--task", choices=list(control.SCENARIO_OF_TASK), metavar="TASK",
-                       help="the scenario of a task: " + ", ".join(
-                           f"{k} -> {v}" for k, v in control.SCENARIO_OF_TASK.items()))
-    c.add_argument("--run", metavar="RUN_DIR", help="a trained SymODEN run of the scenario's task")
-    c.add_argument("--u-limit", type=float, help="actuator limit |u| <= U (default: none)")
+    which.add_argument("--scenario", choices=list(scenarios.SCENARIOS), metavar="NAME",
+                       help=f"one of: {', '.join(scenarios.SCENARIOS)}")
+    which.add_argument("--task", choices=list(paper), metavar="TASK",
+                       help="the paper scenario of a task: " + ", ".join(
+                           f"{k} -> {v}" for k, v in paper.items()))
+    c.add_argument("--run", metavar="RUN_DIR", help="a trained run of the scenario's task")
+    c.add_argument("--controller", metavar="NAME",
+                   help="one of the scenario's controllers (default: its first)")
     c.add_argument("--K-d", type=float, dest="K_d",
-                   help="damping gain (default: the scenario's, in docs/control.md)")
-    c.add_argument("--damping", choices=["p", "v"],
-                   help="damping on v = dq/dt or on the momentum p = M dq/dt (default: the "
-                        "scenario's, dq/dt; a learned model's K_d on dq/dt acts as K_d times its "
-                        "scale beta, on p as K_d whatever beta)")
+                   help="energy shaping's damping on the model's momentum p = M dq/dt, 1/s "
+                        "(default: the scenario's, in docs/control.md; the same for any scale "
+                        "beta of a learned model)")
     c.add_argument("--video", metavar="FILE", help="write a video (.mp4 or .gif)")
     c.add_argument("--ghost", action="store_true",
                    help="in the video, the learned model's open-loop prediction as a ghost")
@@ -225,23 +226,25 @@ def control(c) -> None:
 
 
 def control_bench(c) -> None:
-    from symoden_bench.controllers import bench
+    from symoden_bench.closedloop import cells, scenarios
     c.description = ("Every family's learned model drives the true MuJoCo system through each "
                      "controller that can use it (energy swing-up + LQR catch, MPPI + LQR catch, "
-                     "energy shaping), N seeded initial states per cell, the true model as the ceiling. "
-                     "Writes DIR/results.json, DIR/cells.json and the report DIR/report.md; "
-                     "stopped, the same command resumes from the cells it finished.")
+                     "energy shaping), N seeded initial states per cell, the true model as the "
+                     "ceiling; each cell counts the episodes that reached and that held the "
+                     "target. Writes DIR/results.json, DIR/cells.json and the report "
+                     "DIR/report.md; stopped, the same command resumes from the cells it "
+                     "finished.")
     c.add_argument("--scenarios", nargs="+", metavar="NAME",
-                   help=f"default: all of {', '.join(bench.SCENARIOS)}")
+                   help=f"default: all of {', '.join(scenarios.SCENARIOS)}")
     c.add_argument("--families", nargs="+", metavar="FAMILY",
-                   help=f"default: each scenario's ({', '.join(bench.FAMILIES)})")
+                   help=f"default: each scenario's ({', '.join(cells.FAMILIES)})")
     c.add_argument("--controllers", nargs="+", metavar="NAME",
-                   help=f"default: each scenario's ({', '.join(bench.CONTROLLERS)})")
-    c.add_argument("--n", type=_count(1), default=bench.N_DEFAULT,
-                   help=f"initial states per cell (default: {bench.N_DEFAULT})")
-    c.add_argument("--store", default=bench.REFERENCE_STORE, metavar="DIR",
+                   help="default: each scenario's (energy-shaping, swingup-lqr, mppi-lqr)")
+    c.add_argument("--n", type=_count(1), default=cells.N_DEFAULT,
+                   help=f"initial states per cell (default: {cells.N_DEFAULT})")
+    c.add_argument("--store", default=cells.REFERENCE_STORE, metavar="DIR",
                    help=f"results store of the models, its seed-0 runs (default: "
-                        f"{bench.REFERENCE_STORE})")
+                        f"{cells.REFERENCE_STORE})")
     c.add_argument("--runs", nargs="+", metavar="RUN_DIR",
                    help="run folders whose models replace the store's of their (task, family)")
     c.add_argument("--workers", type=_count(1), default=1, metavar="K",

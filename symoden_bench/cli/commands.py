@@ -101,56 +101,53 @@ def _check_writable(*paths) -> None:
 
 
 def control(args) -> int:
-    from symoden_bench import control, tasks
+    from symoden_bench.closedloop import record, scenarios
     from symoden_bench.train import load_run
 
     _check_writable(args.video, args.plot)
-    name = args.scenario or control.SCENARIO_OF_TASK.get(args.task)
-    if name is None:
-        print(f"error: no control scenario for task {args.task!r}; scenarios: "
-              f"{', '.join(control.SCENARIOS)} (tasks {', '.join(control.SCENARIO_OF_TASK)})",
-              file=sys.stderr)
-        return 2
-    s = control.SCENARIOS[name]
-    task = tasks.get(s.task)
+    name = args.scenario or scenarios.of_task(args.task)
+    s = scenarios.get(name)
     run = load_run(args.run) if args.run else None
-    if run is not None and run.config.task != s.task:
-        raise ValueError(f"scenario {name} needs a model of task {s.task}, the run is of "
+    if run is not None and run.config.task != s.model_task:
+        raise ValueError(f"scenario {name} needs a model of task {s.model_task}, the run is of "
                          f"{run.config.task}")
     if args.ghost and run is None:
         raise ValueError("--ghost draws a learned model's prediction: give --run")
-    result = control.run_scenario(name, model=run.model if run else None, u_limit=args.u_limit,
-                                  K_d=args.K_d, damping_on=args.damping)
+    law = {} if args.K_d is None else {"K_d": args.K_d}
+    ep = record.run_scenario(name, model=run.model if run else None,
+                             controller=args.controller, **law)
     source = f"the {run.config.model} model of {run.path}" if run else "the analytic model"
-    summ = result.summary
-    print(f"{name}: controller from {source}; {s.steps} steps of {task.dt} s, "
-          f"{control.damping_text(summ)}")
-    print(f"  success: {summ['success']} (within {summ['tolerance']} of the target for "
-          f"{summ['hold_s']} s); time to target: {summ['time_to_target_s']} s")
-    print(f"  final error {summ['final_error']:.3g}, final speed {summ['final_speed']:.3g}, "
-          f"peak |u| {summ['peak_abs_u']:.3g}, effort {summ['effort']:.4g}")
-    written = control.record(result, name, run_dir=run.path if run else None, plot=args.plot,
-                             video=args.video, model=run.model if args.ghost else None,
-                             title=f"{name} ({source})")
+    written = record.record(ep, name, run_dir=run.path if run else None, plot=args.plot,
+                            video=args.video, model=run.model if args.ghost else None,
+                            title=f"{name} ({source})")
+    print(f"{name}: {written['controller']} from {source}; {ep.x.shape[1] - 1} steps of "
+          f"{ep.dt} s{', ' + record.law_text(written) if record.law_text(written) else ''}")
+    ttt = written["time_to_target_s"]
+    print(f"  reached: {written['reached']}, held: {written['held']}; time to target: "
+          f"{'-' if ttt is None else format(ttt, '.3g')} s; return {written['return']:.4g}")
+    print(f"  peak |u| {written['peak_abs_u']:.3g} (at the limit in "
+          f"{100 * written['clipped_fraction']:.0f}% of the steps), effort "
+          f"{written['effort']:.4g}" + (f"; failed: {written['failure']}"
+                                        if written["failure"] else ""))
     if run is not None:
         print(f"  summary: {written['path']}")
     if args.plot:
         print(f"  plot: {args.plot}")
     if args.video:
-        print(f"  video: {args.video} ({len(result.q)} frames)")
-    return 0 if summ["success"] else 1
+        print(f"  video: {args.video} ({int(ep.steps[0]) + 1} frames)")
+    return 0 if written["success"] else 1
 
 
 def control_bench(args) -> int:
-    from symoden_bench.controllers import bench
+    from symoden_bench.closedloop import table
     with _sigterm_as_ctrl_c():
         try:
-            return bench.command(scenarios=args.scenarios, families=args.families,
+            return table.command(scenarios=args.scenarios, families=args.families,
                                  controllers=args.controllers, out=args.out, n=args.n,
                                  store=args.store, runs=args.runs or (),
                                  video=not args.no_video, workers=args.workers)
         except KeyboardInterrupt:
-            return _interrupted(f"the finished cells are kept in {Path(args.out) / bench.PARTIAL}")
+            return _interrupted(f"the finished cells are kept in {Path(args.out) / table.PARTIAL}")
 
 
 def render(args) -> int:

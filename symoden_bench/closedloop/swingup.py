@@ -41,7 +41,7 @@ import control as ct
 import numpy as np
 import torch
 
-from symoden_bench.controllers.model import ControlModel, power_per_u, wrap
+from symoden_bench.closedloop.model import ControlModel, power_per_u, wrap
 
 LQR_WEIGHTS = {
     # (Q diagonal over (dq, v), R diagonal over u); see `LQR`

@@ -1,7 +1,7 @@
 """What a controller needs from a model, for the true system and for a learned one alike, in the
 coordinates (q, v = dq/dt) of the environment's system.
 
-    >>> from symoden_bench.controllers import ControlModel
+    >>> from symoden_bench.closedloop import ControlModel
     >>> truth = ControlModel.truth("cartpole")                  # analytic M, V, g and field
     >>> learned = ControlModel.learned(model, "cartpole")       # any family of task `cartpole`
     >>> qdot, vdot = learned.field(q, v, u)                     # (B, nq) each, torch float64
@@ -15,6 +15,7 @@ energy is the true one up to its scale and offset; only differences E - E_up ent
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from dataclasses import dataclass
 
@@ -24,10 +25,17 @@ import torch
 from symoden_bench import tasks as _tasks
 from symoden_bench.models.base import Geometry
 
-DOMAIN_TASK = {"pendulum": "pendulum-embed", "cartpole": "cartpole", "acrobot": "acrobot",
-               "cartpole-fa": "cartpole-fa", "acrobot-fa": "acrobot-fa"}
-"""The learning task (symoden_bench.tasks) whose coordinates each domain of `symoden_bench.envs`
-observes."""
+
+@functools.lru_cache(maxsize=None)
+def domain_task(domain: str) -> str:
+    """The learning task (symoden_bench.tasks) whose coordinates ``domain``'s environments of
+    `symoden_bench.envs` observe (their task's ``benchmark_task``)."""
+    from symoden_bench import envs
+    env_tasks = [t for d, t in envs.ALL_TASKS if d == domain]
+    if not env_tasks:
+        raise ValueError(f"unknown domain {domain!r}; known: "
+                         f"{', '.join(dict.fromkeys(d for d, _ in envs.ALL_TASKS))}")
+    return envs.load(domain, env_tasks[0]).task.benchmark_task
 
 Q_UP = {"pendulum": (math.pi,), "cartpole": (0.0, 0.0), "acrobot": (math.pi, 0.0),
         "cartpole-fa": (0.0, 0.0), "acrobot-fa": (math.pi, 0.0)}
@@ -35,7 +43,7 @@ Q_UP = {"pendulum": (math.pi,), "cartpole": (0.0, 0.0), "acrobot": (math.pi, 0.0
 
 CAPABILITIES = ("field", "energy", "shaping")
 """What a model can give: ``field`` (every family), ``energy`` (H, or V and M_inv) and
-``shaping`` (V and g, what energy shaping's law takes)."""
+``shaping`` (an energy and the input matrix g, what energy shaping's law takes)."""
 
 
 def capabilities_of(exposes) -> frozenset[str]:
@@ -44,8 +52,8 @@ def capabilities_of(exposes) -> frozenset[str]:
     caps = {"field"}
     if "H" in exposes or {"V", "M_inv"} <= exposes:
         caps.add("energy")
-    if {"V", "g"} <= exposes:
-        caps.add("shaping")
+        if "g" in exposes:
+            caps.add("shaping")
     return frozenset(caps)
 
 
@@ -84,10 +92,8 @@ class ControlModel:
     """
 
     def __init__(self, domain: str, family: str, capabilities: frozenset[str]):
-        if domain not in DOMAIN_TASK:
-            raise ValueError(f"unknown domain {domain!r}; known: {', '.join(DOMAIN_TASK)}")
+        self.task = _tasks.get(domain_task(domain))
         self.domain, self.family, self.capabilities = domain, family, frozenset(capabilities)
-        self.task = _tasks.get(DOMAIN_TASK[domain])
         self.sys = self.task.sys
         self.geometry = Geometry.of(self.task)
         self.nq, self.nu, self.dt = self.sys.nq, self.sys.nu, self.task.dt
@@ -111,7 +117,7 @@ class ControlModel:
         missing = sorted(set(needs) - self.capabilities)
         if missing:
             what = {"energy": "an energy (H, or V and M_inv)", "field": "a vector field",
-                    "shaping": "a potential V and an input matrix g"}
+                    "shaping": "an energy and an input matrix g"}
             raise ModelLacks(f"{controller} needs {' and '.join(what[m] for m in missing)}; the "
                              f"{self.family!r} model of {self.task.name} has none")
 
@@ -136,6 +142,23 @@ class ControlModel:
             E = self.energy(q, v)
             dE, = torch.autograd.grad(E.sum(), v)
         return E.detach().numpy(), dE.numpy()
+
+    def potential_grad(self, q):
+        """dV/dq (B, nq) numpy, V(q) = E(q, 0) the energy at rest, at q (B, nq) torch float64."""
+        q = q.clone().requires_grad_(True)
+        with torch.enable_grad():
+            dV, = torch.autograd.grad(self.energy(q, torch.zeros_like(q)).sum(), q)
+        return dV.numpy()
+
+    def input_matrix(self, q):
+        """g(q) (B, nq, nu): how u enters dp/dt, in the model's energy units (the truth's g
+        over beta for a model of velocity data), at q (B, nq) torch float64."""
+        raise NotImplementedError
+
+    @functools.cached_property
+    def unit(self) -> float:
+        """`energy_unit`, computed once."""
+        return self.energy_unit()
 
     def energy_unit(self, n: int = 256, seed: int = 0) -> float:
         """s, the model's energy per true joule, from the power its input does: the model's
@@ -216,6 +239,12 @@ class _Truth(ControlModel):
     def __init__(self, domain):
         super().__init__(domain, "truth", frozenset(CAPABILITIES))
 
+    def energy_unit(self, n: int = 256, seed: int = 0) -> float:
+        return 1.0
+
+    def input_matrix(self, q):
+        return torch.tensor(np.array(self.sys.input_matrix(q.numpy())))
+
     def field(self, q, v, u):
         return v, self.sys.acceleration(q, v, u)
 
@@ -231,9 +260,9 @@ class _Truth(ControlModel):
 class _Learned(ControlModel):
     def __init__(self, model, domain):
         fam = getattr(model, "family", type(model).__name__)
-        task = _tasks.get(DOMAIN_TASK[domain]) if domain in DOMAIN_TASK else None
+        task = _tasks.get(domain_task(domain))
         geometry = getattr(model, "geometry", None)
-        if task is not None and geometry != Geometry.of(task):
+        if geometry != Geometry.of(task):
             raise TaskMismatch(f"the {fam!r} model's geometry {geometry} is not that of "
                                f"{task.name} (domain {domain}): a model of another task")
         exposes = set(getattr(type(model), "exposes", ()))
@@ -264,6 +293,10 @@ class _Learned(ControlModel):
         qdot_parts = torch.cat([ydot[..., :n], phidot], dim=-1)
         # back into q order (translations first is the geometry's rule, so this is q order)
         return qdot_parts, xdot[..., G.dy:]
+
+    def input_matrix(self, q):
+        y = self.task.observe(q, torch.zeros_like(q))[..., :self.geometry.dy]
+        return self.model.input_matrix(y)
 
     def energy(self, q, v):
         x = self.task.observe(q, v)

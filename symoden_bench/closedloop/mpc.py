@@ -16,7 +16,7 @@ TERMINAL times; a cart beyond 0.9 of its range costs W_RANGE per step; a non-fin
 learned model blowing up) costs +inf.
 
 `MPPICatch` (the control benchmark's ``mppi-lqr``) hands a state to the LQR catch of
-`symoden_bench.controllers.swingup`, from the same model, once it is near upright, and replans
+`symoden_bench.closedloop.swingup`, from the same model, once it is near upright, and replans
 only the states not caught.
 """
 
@@ -27,8 +27,8 @@ import math
 import numpy as np
 import torch
 
-from symoden_bench.controllers.model import ControlModel
-from symoden_bench.controllers.swingup import CATCH, LEAVE, Catch
+from symoden_bench.closedloop.model import ControlModel
+from symoden_bench.closedloop.swingup import CATCH, LEAVE, Catch
 from symoden_bench.envs.cartpole import CART_LIMIT
 from symoden_bench.solvers import rk4_step
 
@@ -174,7 +174,7 @@ class MPPI:
 
 class MPPICatch(Catch):
     """MPPI (`MPPI`, through the same model) far from upright, the LQR catch of
-    `symoden_bench.controllers.swingup` near it; replans only the states not caught. Needs
+    `symoden_bench.closedloop.swingup` near it; replans only the states not caught. Needs
     only the field, so it runs from every family."""
 
     name = "mppi-lqr"

@@ -30,14 +30,15 @@ def _fmt(x, spec=".3g") -> str:
 
 def table(rows, extras) -> str:
     """The markdown table of results.json's ``rows`` and cells.json's ``extras`` (one each)."""
-    head = ("| scenario | family | controller | successes | 95% CI | time to target (s) | "
-            "peak \\|u\\| | effort | ms per step | path error in / out of data | "
-            "steps out of data |")
-    lines = [head, "|" + "---|" * 11]
+    head = ("| scenario | family | controller | reached | held | held 95% CI | mean return | "
+            "time to target (s) | peak \\|u\\| | effort | ms per step | "
+            "path error in / out of data | steps out of data |")
+    lines = [head, "|" + "---|" * 13]
     for r, e in zip(rows, extras):
         lines.append(
-            f"| {r['scenario']} | {r['family']} | {r['controller']} | {r['successes']}/{r['n']} "
-            f"| {r['success_ci'][0]:.2f}-{r['success_ci'][1]:.2f} | "
+            f"| {r['scenario']} | {r['family']} | {r['controller']} | {r['reached']}/{r['n']} "
+            f"| {r['held']}/{r['n']} | {r['held_ci'][0]:.2f}-{r['held_ci'][1]:.2f} | "
+            f"{_fmt(r['mean_return'], '.1f')} | "
             f"{_fmt(r['median_time_to_target_s'])} | {_fmt(r['median_peak_abs_u'])} | "
             f"{_fmt(r['median_effort'])} | {_fmt(r['ms_per_step'])} | "
             f"{_fmt(e.get('median_path_error_inside'), '.2g')} / "
@@ -47,7 +48,7 @@ def table(rows, extras) -> str:
 
 
 def assets(out, traces, video: bool = True) -> tuple[dict, dict]:
-    """Per scenario of ``traces`` (`bench.Trace`, one per cell): its path figure and (with
+    """Per scenario of ``traces`` (`cells.Trace`, one per cell): its path figure and (with
     ``video``) its video grid in ``out``; returns (scenario -> [the figure's file name],
     scenario -> [the video's file name] or [why there is none])."""
     from symoden_bench._gl import RenderError
@@ -115,15 +116,17 @@ def success_figure(rows, path) -> Path:
     for ax in axes.flat[len(scen):]:
         ax.set_visible(False)
     for k, (ax, name, group) in enumerate(zip(axes.flat, scen, groups)):
-        rate = np.array([r["successes"] / r["n"] for r in group])
-        lo = rate - np.array([r["success_ci"][0] for r in group])
-        hi = np.array([r["success_ci"][1] for r in group]) - rate
+        reached = np.array([r["reached"] / r["n"] for r in group])
+        rate = np.array([r["held"] / r["n"] for r in group])
+        lo = rate - np.array([r["held_ci"][0] for r in group])
+        hi = np.array([r["held_ci"][1] for r in group]) - rate
         y = np.arange(len(group))
-        ax.barh(y, rate, xerr=[lo, hi], capsize=2, ecolor="C3", height=0.7,
+        ax.barh(y, reached, height=0.7, color="0.85", label="reached")
+        ax.barh(y, rate, xerr=[lo, hi], capsize=2, ecolor="C3", height=0.7, label="held",
                 color=["0.45" if r["family"] == "truth" else "C0" for r in group])
         ax.set_yticks(y, [f"{r['family']} / {r['controller']}" for r in group], fontsize=7)
         ax.set(xlim=(0, 1.05), ylim=(bars[k // ncols] - 0.5, -0.5), title=name,
-               xlabel="success rate")
+               xlabel="held (reached: light)")
         ax.title.set_fontsize(9)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
@@ -161,8 +164,8 @@ def grid_video(traces, path) -> Path:
     """Initial state 0 of every cell (``traces``, one scenario's), rendered side by side, one
     tile each (COLUMNS per row), each labelled with its family, controller and outcome."""
     from symoden_bench import render
-    from symoden_bench.control import hold_last_finite
-    from symoden_bench.controllers.model import ControlModel
+    from symoden_bench.closedloop.record import hold_last_finite
+    from symoden_bench.closedloop.model import ControlModel
 
     task = ControlModel.truth(traces[0].domain).task
     dt = traces[0].dt
@@ -172,7 +175,7 @@ def grid_video(traces, path) -> Path:
         q, _ = task.unobserve(tr.x)
         q = hold_last_finite(q, q[0])[::stride]
         t = dt * np.arange(len(tr.x))[::stride]
-        outcome = "success" if tr.success else "failure"
+        outcome = "reached" if tr.reached else "not reached"
         image = render.frames(task.sys, q, width=TILE[0], height=TILE[1] - LABEL_H)
         # the label on a strip above the picture, not over it (an upright link reaches the top)
         strip = np.zeros((len(t), LABEL_H, TILE[0], 3), dtype=np.uint8)
