@@ -81,5 +81,5 @@ nav:
       - Models: api/models.md
       - Training, metrics, scoring: api/train.md
       - Control and rendering: api/control.md
-      - Environments and swing-up controllers: api/envs.md
+      - Environments and the control benchmark: api/envs.md
       - Sweeps, runner, report: api/runner.md

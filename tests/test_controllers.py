@@ -1,4 +1,4 @@
-"""Swing-up controllers (symoden_bench.controllers) on the true model in symoden_bench.envs: the
+"""Swing-up controllers (symoden_bench.closedloop) on the true model in symoden_bench.envs: the
 LQR from autograd Jacobians against a hand-derived linearization, the energy swing-up with its
 LQR catch, MPPI, refusals, and the episode runner's failures."""
 
@@ -13,9 +13,10 @@ import pytest
 import torch
 
 from symoden_bench import models, tasks
-from symoden_bench.controllers import (HOLD_S, LQR, TILT_TOL, ControlModel, ModelLacks, MPPI,
-                                       MPPICatch, SwingUpLQR, TaskMismatch, run_episodes)
-from symoden_bench.controllers.swingup import LQR_WEIGHTS
+from symoden_bench.closedloop import (LQR, MPPI, ControlModel, ModelLacks, MPPICatch, SwingUpLQR,
+                                      TaskMismatch, run_episodes)
+from symoden_bench.closedloop.swingup import LQR_WEIGHTS
+from symoden_bench.envs.success import HOLD_S, TILT_TOL
 from tests.truth import true_symoden
 
 SEEDS = range(5)
@@ -92,11 +93,11 @@ def test_linearization_in_cos_sin_is_not_stabilizable_and_in_q_v_is():
 
 
 def _assert_swung_up(res, u_max):
-    assert res.success.all(), res.failure
+    assert res.reached.all(), res.failure
     assert np.all(res.peak_abs_u <= u_max + 1e-12)
     assert np.all(res.time_to_target_s + HOLD_S <= (res.x.shape[1] - 1) * res.dt)
     # and still there over the episode's last HOLD_S (the catch does not let go)
-    assert res.held_to_end.all()
+    assert res.held.all()
 
 
 def test_pendulum_swingup_lqr_pumps_at_u2():
@@ -109,7 +110,7 @@ def test_pendulum_swingup_lqr_pumps_at_u2():
     assert np.all(cos_q < np.cos(np.pi - TILT_TOL))
     # the LQR alone, from hanging at the same limit, cannot
     alone = run_episodes(LQR(cm, u_max=2.0), "pendulum", seeds=SEEDS[:2], u_max=2.0)
-    assert not alone.success.any()
+    assert not alone.reached.any()
 
 
 def test_cartpole_swingup_lqr_within_the_rail():
@@ -162,7 +163,7 @@ def test_the_pump_puts_a_learned_energy_back_in_joules(monkeypatch):
     _assert_swung_up(res, 10.0)
     monkeypatch.setattr(cm, "energy_unit", lambda: 1.0)
     stuck = run_episodes(SwingUpLQR(cm, u_max=10.0), "acrobot", seeds=SEEDS[:2], u_max=10.0)
-    assert not stuck.success.any()
+    assert not stuck.reached.any()
     assert stuck.x[:, :, 0].min() > np.cos(0.2)             # cos q1: never leaves hanging
 
 
@@ -199,7 +200,7 @@ def test_a_family_lacking_what_a_controller_needs_is_refused_before_any_step():
 
 class _Broken:
     """The true pendulum's swing-up, except that episode 1 gets NaN from t = 0.5 s, and episode
-    2 a u beyond the limit from t = 1 s."""
+    2 a u beyond the limit (3 for 2) from t = 1 s."""
 
     def __init__(self):
         self.inner = SwingUpLQR(ControlModel.truth("pendulum"), u_max=2.0)
@@ -219,9 +220,11 @@ class _Broken:
         return u
 
 
-def test_nan_or_overlimit_u_is_a_failed_episode_and_the_others_go_on():
+def test_a_nan_u_fails_its_episode_an_overlimit_one_is_clipped_and_the_others_go_on():
     res = run_episodes(_Broken(), "pendulum", seeds=range(3), u_max=2.0)
-    assert list(res.success) == [True, False, False]
-    assert "non-finite" in res.failure[1] and "beyond u_max" in res.failure[2]
+    assert list(res.reached) == [True, False, False]
+    assert "non-finite" in res.failure[1] and res.failure[0] == res.failure[2] == ""
     assert np.isnan(res.x[1, 11:]).all() and np.isfinite(res.x[1, :11]).all()
-    assert res.peak_abs_u[2] <= 2.0
+    # 2 N m held from t = 1 s on: clipped, never failed, and it never gets up
+    assert np.isfinite(res.x[2]).all() and res.clipped_fraction[2] > 0.8
+    np.testing.assert_array_equal(res.u[2, 20:], 2.0)

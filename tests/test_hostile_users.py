@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from symoden_bench import models, report, runner, score, store, sweep
-from symoden_bench.controllers import bench
+from symoden_bench.closedloop import ModelLacks, table
 from symoden_bench.train import TrainConfig, claim_run_folder, load_run, train
 
 ONE_RUN = ['sweep.tasks=["pendulum-qp"]', 'sweep.models=["naive"]', "train.epochs=2"]
@@ -93,8 +93,8 @@ def test_control_bench_refuses_to_replace_a_benchmark_of_other_cells(tmp_path):
     rows = [{"scenario": "acrobot-swingup", "family": "symoden", "controller": "swingup-lqr"}]
     (out / "results.json").write_text(json.dumps({"rows": rows}))
     before = _digest(out)
-    with pytest.raises(bench.BenchError, match="1 cell.s. this run would drop .*acrobot-swingup"):
-        bench.run(**_bench_args(out))
+    with pytest.raises(table.BenchError, match="1 cell.s. this run would drop .*acrobot-swingup"):
+        table.run(**_bench_args(out))
     assert _digest(out) == before
 
 
@@ -102,28 +102,28 @@ def test_two_control_benchmarks_on_one_folder_the_second_is_refused(tmp_path):
     out = tmp_path / "control"
     with runner.lock(out, "control benchmark"):
         with pytest.raises(store.StoreError, match="another control benchmark is running"):
-            bench.run(**_bench_args(out))
+            table.run(**_bench_args(out))
     assert not (out / "results.json").exists()
 
 
 def test_another_selection_keeps_an_interrupted_runs_cells(tmp_path):
     out = tmp_path / "control"
-    (out / bench.PARTIAL).mkdir(parents=True)
-    theirs = out / bench.PARTIAL / "0123456789abcdef.npz"      # an interrupted run's cell
+    (out / table.PARTIAL).mkdir(parents=True)
+    theirs = out / table.PARTIAL / "0123456789abcdef.npz"      # an interrupted run's cell
     theirs.write_bytes(b"a cell that took 2000 s")
-    rows = bench.run(**_bench_args(out))
+    rows = table.run(**_bench_args(out))
     assert [(r["family"], r["n"]) for r in rows] == [("truth", 1)]
     assert theirs.read_bytes() == b"a cell that took 2000 s"
-    assert [p.name for p in (out / bench.PARTIAL).iterdir()] == [theirs.name]
+    assert [p.name for p in (out / table.PARTIAL).iterdir()] == [theirs.name]
 
 
 def test_a_benchmark_whose_every_cell_is_refused_says_why(tmp_path, monkeypatch):
     def refuse(s, fam, c, *rest):
-        return bench.ModelLacks(f"{c} needs an energy, which the test's model does not give")
-    monkeypatch.setattr(bench, "_cell", refuse)
-    with pytest.raises(bench.BenchError, match="no cell ran, every one was refused: "
+        return ModelLacks(f"{c} needs an energy, which the test's model does not give")
+    monkeypatch.setattr(table, "_cell", refuse)
+    with pytest.raises(table.BenchError, match="no cell ran, every one was refused: "
                                                ".*needs an energy"):
-        bench.run(**_bench_args(tmp_path / "control"))
+        table.run(**_bench_args(tmp_path / "control"))
 
 
 # --- 5. score --name: one entry per data seed, replaced only when asked -------------------------

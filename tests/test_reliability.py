@@ -116,7 +116,7 @@ def test_ctrl_c_stops_the_control_benchmark_and_the_same_command_resumes_it(tmp_
     assert not (out / "results.json").exists()
     again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
-    assert "pendulum-swingup-u2 / truth / mppi-lqr: 10/10" in again.stdout
+    assert "pendulum-swingup-u2 / truth / mppi-lqr: reached 10/10, held 10/10" in again.stdout
     assert again.stdout.count("kept from an interrupted run") == 1, again.stdout
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert [r["successes"] for r in rows] == [10, 10, 10]

@@ -10,13 +10,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from symoden_bench import _gl, control, render, systems
+from symoden_bench import _gl, render, systems
+from symoden_bench.closedloop import record
 from symoden_bench.cli import main
 
 
 @pytest.fixture(scope="module")
 def swing():
-    return control.run_scenario("pendulum-swingup")
+    return record.trajectory(record.run_scenario("pendulum-swingup"), "pendulum-swingup")
 
 
 @pytest.mark.parametrize("suffix", [".mp4", ".gif"])
@@ -105,11 +106,11 @@ def test_cli_control_writes_plot_and_video(tmp_path, capsys):
     assert main(["control", "--scenario", "cartpole-fa-upright", "--plot", str(plot),
                  "--video", str(video)]) == 0
     out = capsys.readouterr().out
-    assert "success: True" in out and "peak |u|" in out and "K_d = 2 on dq/dt" in out
+    assert "held: True" in out and "peak |u|" in out and "K_d = 3 on p" in out
     assert plot.read_bytes()[:4] == b"\x89PNG"
     assert iio.imread(video, index=None).shape[0] == 401
-    assert main(["control", "--scenario", "cartpole-fa-upright", "--damping", "p"]) == 0
-    assert "K_d = 2 on p" in capsys.readouterr().out
+    assert main(["control", "--scenario", "cartpole-fa-upright", "--K-d", "4"]) == 0
+    assert "K_d = 4 on p" in capsys.readouterr().out
     with pytest.raises(SystemExit):                     # no scenario for the underactuated task
         main(["control", "--task", "cartpole", "--plot", str(plot)])
 

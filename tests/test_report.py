@@ -185,7 +185,8 @@ def test_control_results_and_videos_are_reported(store, tmp_path):
     """A controller built from a run's model, driven in MuJoCo (`symoden-bench control --run`),
     shows in the report with its video inlined (the smoke model is too crude to swing up: the
     report says so)."""
-    from symoden_bench import cli, control
+    from symoden_bench import cli
+    from symoden_bench.closedloop import record, scenarios
     run = next((store / "runs").glob("pendulum-embed.symoden.n4.tau2.*"))
     video = run / "pendulum-swingup.gif"
     rc = cli.main(["control", "--task", "pendulum-embed", "--run", str(run), "--video", str(video)])
@@ -198,22 +199,20 @@ def test_control_results_and_videos_are_reported(store, tmp_path):
     assert 'src="data:image/gif;base64,' in page
     data = json.loads((out / "results.json").read_text())["control"]
     assert data[0]["scenario"] == "pendulum-swingup" and data[0]["success"] == result["success"]
-    law = control.SCENARIOS["pendulum-swingup"].law
-    assert control.damping_text({"K_d": law["K_d"], "damping_on": law.get("damping_on", "v")}) \
-        in md                                                       # the damping it ran with
-    # another damping is a result of its own: the scenario's stays
-    assert (law["K_d"], law.get("damping_on", "v")) != (9, "p")
-    cli.main(["control", "--task", "pendulum-embed", "--run", str(run), "--K-d", "9",
-              "--damping", "p"])
-    other = json.loads((run / "control-pendulum-swingup-damping-p-Kd9.json").read_text())
-    assert (other["K_d"], other["damping_on"]) == (9.0, "p")
+    law = scenarios.get("pendulum-swingup").law
+    assert record.law_text(result) == f"K_d = {law['K_d']:g} on p" and \
+        record.law_text(result) in md                               # the damping it ran with
+    # another gain is a result of its own: the scenario's stays
+    assert law["K_d"] != 3
+    cli.main(["control", "--task", "pendulum-embed", "--run", str(run), "--K-d", "3"])
+    other = json.loads((run / "control-pendulum-swingup-Kd3.json").read_text())
+    assert other["law"]["K_d"] == 3.0
     assert json.loads((run / "control-pendulum-swingup.json").read_text()) == result
-    (run / "pendulum-swingup-damping-p-Kd9.gif").write_bytes(video.read_bytes())
+    (run / "pendulum-swingup-Kd3.gif").write_bytes(video.read_bytes())
     out = report.write(store)
     md = (out / "report.md").read_text()
-    assert "pendulum-swingup-damping-p-Kd9" in md and "K_d = 9 on p" in md
+    assert "pendulum-swingup-Kd3" in md and "K_d = 3 on p" in md
     videos = {c["scenario"]: c["videos"] for c in
               json.loads((out / "results.json").read_text())["control"]}
     assert videos == {"pendulum-swingup": [f"runs/{run.name}/pendulum-swingup.gif"],
-                      "pendulum-swingup-damping-p-Kd9":
-                          [f"runs/{run.name}/pendulum-swingup-damping-p-Kd9.gif"]}
+                      "pendulum-swingup-Kd3": [f"runs/{run.name}/pendulum-swingup-Kd3.gif"]}

@@ -193,14 +193,14 @@ def test_one_sweep_at_a_time_per_store(tmp_path):
 
 
 def test_a_control_section_drives_each_learned_model_once(tmp_path, monkeypatch):
-    """[control] enabled: after training, each run of a family that exposes V and g on a task
-    with a scenario (here the pendulum swing-up) is driven in MuJoCo by its own energy-shaping
-    controller, its summary, plot and video written into its folder and shown by the report; a
+    """[control] enabled: after training, each run of a family with an energy and g on a task
+    with a paper scenario (here the pendulum swing-up) is driven in MuJoCo by its own
+    energy-shaping controller, its summary, plot and video written into its folder and shown by the report; a
     family without V (naive) and a task without a scenario (pendulum-qp) get none; a second call
     redoes nothing."""
     import imageio.v3 as iio
 
-    from symoden_bench import control
+    from symoden_bench.closedloop import record
     preset = sweep.load("smoke", ['sweep.tasks=["pendulum-qp", "pendulum-embed"]',
                                   'sweep.models=["symoden", "naive"]', "control.enabled=true"])
     out = tmp_path / "store"
@@ -209,7 +209,7 @@ def test_a_control_section_drives_each_learned_model_once(tmp_path, monkeypatch)
     sym = next((out / "runs").glob("pendulum-embed.symoden.*"))
     assert s.controlled == [sym.name]
     summary = json.loads((sym / "control-pendulum-swingup.json").read_text())
-    alone = control.run_scenario("pendulum-swingup", model=load_run(sym).model).summary
+    alone = record.summary(record.run_scenario("pendulum-swingup", model=load_run(sym).model))
     assert summary == alone                        # the learned model's own controller
     assert (sym / "control-pendulum-swingup.png").stat().st_size > 5000
     assert len(iio.imread(sym / "pendulum-swingup.mp4")) == 201        # 200 steps of 0.05 s
@@ -226,7 +226,7 @@ def test_a_control_section_drives_each_learned_model_once(tmp_path, monkeypatch)
 
     def diverging(name, model=None):
         raise FloatingPointError("the controller gave a non-finite u = [nan] at step 3")
-    monkeypatch.setattr(control, "run_scenario", diverging)
+    monkeypatch.setattr(record, "run_scenario", diverging)
     assert runner.control_runs(preset.runs(), out, progress=False) == [sym.name]
     failed = json.loads((sym / "control-pendulum-swingup.json").read_text())
     assert failed == {"success": False,

@@ -37,7 +37,7 @@ from symoden_bench import store as _store
 from symoden_bench import tasks as _tasks
 from symoden_bench.closedloop import CONTROLLERS
 from symoden_bench.closedloop.episode import Episodes, run_episodes
-from symoden_bench.closedloop.model import ControlModel
+from symoden_bench.closedloop.model import ControlModel, ModelLacks, TaskMismatch
 from symoden_bench.closedloop.mpc import MPPICatch
 from symoden_bench.closedloop.scenarios import SCENARIOS, Scenario
 from symoden_bench.envs.success import RULE as SUCCESS_RULE
@@ -287,11 +287,22 @@ def load_traces(path) -> list[Trace]:
         raise BenchError(f"{path}: not a file of control-benchmark traces ({e})") from None
 
 
+class _Unbuilt:
+    """A controller that could not be built: every call raises why, failing its episodes."""
+
+    def __init__(self, why: str):
+        self.why = why
+
+    def __call__(self, x):
+        raise RuntimeError(self.why)
+
+
 def run_cell(scenario: Scenario | str, family: str, controller_name: str, model=None, *,
              n: int = N_DEFAULT, model_run: str | None = None,
              support: TrainingSupport | None = None) -> Cell:
     """Run one cell over seeds 0 ... n - 1. Refusals (TaskMismatch, ModelLacks, BenchError) are
-    raised before any step."""
+    raised before any step. A controller that this model cannot give (an LQR without a finite
+    solution, a singular linearisation) fails every episode of the cell with that reason."""
     s = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise BenchError(f"n must be an integer >= 1, got {n!r}")
@@ -299,7 +310,13 @@ def run_cell(scenario: Scenario | str, family: str, controller_name: str, model=
     torch.set_num_threads(1)             # every cell on one thread: comparable step times
     try:
         cm = control_model(s, family, model)
-        ctrl = controller(s, controller_name, cm)
+        try:
+            ctrl = controller(s, controller_name, cm)
+        except (ModelLacks, TaskMismatch, BenchError):
+            raise
+        except (ValueError, ArithmeticError) as e:
+            ctrl = _Unbuilt(f"{controller_name} cannot be built from this model: "
+                            f"{type(e).__name__}: {e}")
         t0 = time.perf_counter()
         ep = run_episodes(ctrl, s.domain, s.env_task, seeds=range(n), **s.options)
         wall = time.perf_counter() - t0

@@ -58,7 +58,7 @@ def _obs(ts) -> np.ndarray:
     return np.concatenate([np.asarray(o["position"]).ravel(), np.asarray(o["velocity"]).ravel()])
 
 
-def run_episodes(controller, domain: str, task: str, seeds=(0,), **options) -> Episodes:
+def run_episodes(controller, domain: str, task: str = "swingup", seeds=(0,), **options) -> Episodes:
     """Run ``controller`` (x (N, obs_dim) -> u (N, nu), optionally with `reset(N)`) in
     ``envs.load(domain, task, random=seed, **options)`` for each seed, to the time limit. Never
     raises for what the controller does: that episode fails with the reason."""

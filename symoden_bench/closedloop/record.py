@@ -64,8 +64,9 @@ def law_text(summary: dict) -> str:
 
 
 @dataclass
-class _Path:
-    """What `plots.control_figure` draws: t (T + 1,), q, v (T + 1, nq), u (T, nu), q_target."""
+class Trajectory:
+    """Episode 0 up to where it stopped, as `plots.control_figure` draws it: t (T + 1,) s, q, v
+    (T + 1, nq), u (T, nu) and the target q_target (nq,)."""
 
     t: np.ndarray
     q: np.ndarray
@@ -74,12 +75,15 @@ class _Path:
     q_target: np.ndarray
 
 
-def _path(ep: Episodes, task, q_target) -> _Path:
-    """Episode 0 up to where it stopped."""
+def trajectory(ep: Episodes, name: str) -> Trajectory:
+    """Episode 0 of scenario ``name`` up to where it stopped."""
+    from symoden_bench import tasks
+    from symoden_bench.closedloop.model import ControlModel
+    s = _get(name)
     T = int(ep.steps[0])
-    q, v = task.unobserve(ep.x[0, :T + 1])
-    return _Path(t=ep.dt * np.arange(T + 1), q=np.asarray(q), v=np.asarray(v), u=ep.u[0, :T],
-                 q_target=np.asarray(q_target, dtype=float))
+    q, v = tasks.get(s.model_task).unobserve(ep.x[0, :T + 1])
+    return Trajectory(t=ep.dt * np.arange(T + 1), q=np.asarray(q), v=np.asarray(v),
+                      u=ep.u[0, :T], q_target=ControlModel.truth(s.domain).q_up.copy())
 
 
 def hold_last_finite(q: np.ndarray, q0) -> np.ndarray:
@@ -95,29 +99,30 @@ def hold_last_finite(q: np.ndarray, q0) -> np.ndarray:
 
 
 def record(ep: Episodes, name: str, *, run_dir=None, plot=None, video=None, model=None,
-           title: str = "", render_errors: str = "raise") -> dict:
+           title: str = "", render_errors: str = "raise", result: str | None = None) -> dict:
     """Write episode 0 of scenario ``name`` (`run_scenario`'s), the one way every caller records
     control: a figure of its states and controls (``plot``, .png), a video with the time and u
     overlaid up to where it stopped (``video``, .mp4 or .gif; with ``model``, its open-loop
     prediction as a translucent ghost) and, with ``run_dir`` (a run's folder), the `summary`
     as that run's control result (`store.control_json`), written last. ``plot`` and ``video``:
     a path, True (the run folder's own names) or None. ``render_errors="record"``: a video that
-    cannot be rendered (no GL) is noted as ``video_error`` instead of raising. Returns the
-    summary (with ``path`` where written)."""
+    cannot be rendered (no GL) is noted as ``video_error`` instead of raising. ``result``: the
+    name the run folder keeps it under (default ``name``; a run with gains set by hand keeps its
+    own, beside the scenario's). Returns the summary (with ``path`` where written)."""
     from symoden_bench import store, tasks
     from symoden_bench._gl import RenderError
     from symoden_bench._io import write_json
 
     s = _get(name)
+    result = result or name
     out = summary(ep)
     if plot is True or video is True:
         if run_dir is None:
             raise ValueError("plot=True or video=True writes into a run's folder: give run_dir")
-        plot = store.control_plot(run_dir, name) if plot is True else plot
-        video = store.control_video(run_dir, name) if video is True else video
+        plot = store.control_plot(run_dir, result) if plot is True else plot
+        video = store.control_video(run_dir, result) if video is True else video
     task = tasks.get(s.model_task)
-    from symoden_bench.closedloop.model import ControlModel
-    path = _path(ep, task, ControlModel.truth(s.domain).q_up)
+    path = trajectory(ep, name)
     if plot is not None:
         from symoden_bench import plots
         plots.control_figure(path, task.sys.coordinates, task.sys.controls, plot, title,
@@ -130,7 +135,7 @@ def record(ep: Episodes, name: str, *, run_dir=None, plot=None, video=None, mode
                 raise
             out["video_error"] = str(e)
     if run_dir is not None:
-        where = store.control_json(run_dir, name)
+        where = store.control_json(run_dir, result)
         write_json(where, out)
         out["path"] = str(where)
     return out
@@ -145,7 +150,7 @@ def record_error(run_dir, name: str, error: BaseException) -> None:
                {"success": False, "error": f"{type(error).__name__}: {error}"})
 
 
-def _write_video(path: _Path, task, where, model=None) -> None:
+def _write_video(path: Trajectory, task, where, model=None) -> None:
     from symoden_bench import render
     from symoden_bench.metrics import predicted_q
     ghost = None

@@ -172,8 +172,8 @@ def _cells(jobs, workers: int, partial: Path) -> list:
             if not note:
                 _save_cell(paths[i], result)
             r = result.row
-            print(f"  {r['scenario']} / {r['family']} / {r['controller']}: {r['successes']}/"
-                  f"{r['n']} ({result.extra['wall_s']:.0f} s, {r['ms_per_step']:.3g} ms per "
+            print(f"  {r['scenario']} / {r['family']} / {r['controller']}: reached "
+                  f"{r['reached']}/{r['n']}, held {r['held']}/{r['n']} ({result.extra['wall_s']:.0f} s, {r['ms_per_step']:.3g} ms per "
                   f"step per episode){note}", flush=True)
         got[i] = result
 

@@ -7,7 +7,8 @@ the backend of MUJOCO_GL) and one closed-loop control step (controller + one dt 
 import numpy as np
 import pytest
 
-from symoden_bench import control, render, systems, tasks
+from symoden_bench import render, systems, tasks
+from symoden_bench.closedloop import scenarios
 
 N_FRAMES = 50
 
@@ -23,15 +24,17 @@ def test_render_frames(benchmark, name, size):
     assert out.shape == (N_FRAMES, size[1], size[0], 3)
 
 
-@pytest.mark.parametrize("scenario", sorted(control.SCENARIOS))
+@pytest.mark.parametrize("scenario", scenarios.tagged("paper"))
 def test_closed_loop_step(benchmark, scenario):
-    s = control.SCENARIOS[scenario]
-    task = tasks.get(s.task)
-    c = control.analytic_controller(task.sys, **s.law)
-    q, v = np.array([s.q0]) + 0.3, np.array([s.v0])
+    from symoden_bench.closedloop import ControlModel, EnergyShaping
+    s = scenarios.get(scenario)
+    task = tasks.get(s.model_task)
+    c = EnergyShaping(ControlModel.truth(s.domain), **s.law)
+    q = np.array([s.options["q0"]]) + 0.3
+    v = np.zeros_like(q)
 
     def step():
-        u = c(q, v)
+        u = c.control(q, v)
         return task.sys.simulate(q, v, u, 1, task.dt)
     qs, _ = benchmark.pedantic(step, rounds=50, warmup_rounds=2)
     assert np.isfinite(qs).all()
@@ -52,15 +55,14 @@ def test_mpc_control_step(benchmark, domain, family):
     (the cost does not depend on them), the architecture the paper's."""
     import torch
 
-    from symoden_bench.controllers import ControlModel, MPPI
-    from symoden_bench.controllers.bench import MPC_DTYPE
-    from symoden_bench.controllers.model import DOMAIN_TASK
+    from symoden_bench.closedloop import MPPI, ControlModel, domain_task
+    from symoden_bench.closedloop.cells import MPC_DTYPE
     from symoden_bench.models import build
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        task = tasks.get(DOMAIN_TASK[domain])
+        task = tasks.get(domain_task(domain))
         cm = (ControlModel.truth(domain) if family == "truth"
               else ControlModel.learned(build(family, task), domain))
         ctrl = MPPI(cm, u_max=2.0 if domain == "pendulum" else 10.0, dtype=MPC_DTYPE)
