@@ -262,6 +262,26 @@ def test_cart_range_ends_the_episode(domain, task, cart_limit):
     assert _run(envs.load(domain, task, q0=(0.0, math.pi), init_noise=0.0))[-1].discount == 1.0
 
 
+def test_steps_are_the_recorded_ones():
+    """Every recorded episode (tests/env_steps.py: seeded, both APIs, to a truncation and a
+    termination) steps as recorded: x and rewards within 1e-12 (measured: bitwise equal), the
+    discounts and end flags exactly; so a change of the API changed no physics or reward."""
+    from tests import env_steps
+
+    recorded = env_steps.unpack(np.load(env_steps.PATH))
+    assert len(recorded) == sum(len(env_steps.episodes(d, t)) for d, t in envs.ALL_TASKS)
+    ends = {name: (e["terminated"][-1], e["truncated"][-1]) for name, e in recorded.items()}
+    assert (True, False) in ends.values() and (False, True) in ends.values()
+    now = env_steps.unpack(env_steps.record())
+    assert list(now) == list(recorded)
+    for name, then in recorded.items():
+        for field in ("x", "reward"):
+            np.testing.assert_allclose(now[name][field], then[field], rtol=0, atol=1e-12,
+                                       err_msg=f"{name} {field}")
+        for field in ("discount", "last", "terminated", "truncated"):
+            np.testing.assert_array_equal(now[name][field], then[field], f"{name} {field}")
+
+
 # --- bad input ------------------------------------------------------------------------------
 @pytest.mark.parametrize("args,kwargs,match", [
     (("pendulm", "swingup"), {}, r"unknown domain 'pendulm'; known domains: pendulum, cartpole"),
