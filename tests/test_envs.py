@@ -4,6 +4,7 @@ check_env)."""
 
 from __future__ import annotations
 
+import inspect
 import math
 import re
 import subprocess
@@ -54,6 +55,11 @@ def test_all_tasks_cover_every_system():
                               ("cartpole-fa", "upright"), ("acrobot", "swingup"),
                               ("acrobot-fa", "upright"))
     assert {d for d, _ in envs.ALL_TASKS} == set(systems.names())
+    # as dm_control's suite: the benchmark's tasks, the others, together every task
+    assert envs.BENCHMARKING == (("pendulum", "swingup"), ("cartpole", "swingup"),
+                                 ("acrobot", "swingup"))
+    assert envs.EXTRA == (("cartpole-fa", "upright"), ("acrobot-fa", "upright"))
+    assert sorted(envs.BENCHMARKING + envs.EXTRA) == sorted(envs.ALL_TASKS)
 
 
 # --- dm_env's contract ---------------------------------------------------------------------------
@@ -282,6 +288,60 @@ def test_steps_are_the_recorded_ones():
             np.testing.assert_array_equal(now[name][field], then[field], f"{name} {field}")
 
 
+# --- load, as dm_control's suite.load -----------------------------------------------------------
+def test_load_takes_task_and_environment_kwargs_as_suite_load():
+    from dm_control import suite
+
+    ours = list(inspect.signature(envs.load).parameters)
+    theirs = list(inspect.signature(suite.load).parameters)
+    assert ours[2:5] == theirs[2:5] == ["task_kwargs", "environment_kwargs", "visualize_reward"]
+    task_kw = {"random": 3, "u_max": 5.0, "cart_limit": 2.0, "q0": (0.5, math.pi)}
+    env_kw = {"time_limit": 0.4, "flat_observation": True}
+    made = [envs.load("cartpole", "swingup", task_kwargs=task_kw, environment_kwargs=env_kw),
+            envs.load("cartpole", "swingup", **task_kw, **env_kw),           # today's form
+            envs.load("cartpole", "swingup", task_kwargs={"random": 3, "u_max": 5.0},
+                      environment_kwargs={"time_limit": 0.4}, cart_limit=2.0,
+                      q0=(0.5, math.pi), flat_observation=True)]
+    runs = []
+    for env in made:
+        assert env.action_spec().maximum.tolist() == [5.0]
+        assert env.task.cart_limit == 2.0 and env.task.n_steps == 20
+        assert env.task.q0.tolist() == [0.5, math.pi]
+        steps = _run(env, np.array([4.0]))
+        assert len(steps) == 21 and list(steps[0].observation) == ["observations"]
+        runs.append(np.array([s.observation["observations"] for s in steps]))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    np.testing.assert_array_equal(runs[0], runs[2])
+    default = envs.load("cartpole", "swingup", task_kwargs={"random": 3})
+    assert default.task.n_steps == 500 and default.action_spec().maximum.tolist() == [10.0]
+    assert not np.array_equal(_x(default.reset().observation), runs[0][0])
+    assert envs.task_options("cartpole", "swingup") == ("u_max", "cart_limit", "init_noise",
+                                                        "q0", "v0", "random")
+    assert set(envs.options("cartpole", "swingup")) == {
+        *envs.task_options("cartpole", "swingup"), *envs.ENVIRONMENT_OPTIONS}
+
+
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_visualize_reward_colours_the_moving_parts_by_the_reward(domain, task):
+    from symoden_bench.envs import _base
+
+    nu = systems.load(domain).nu
+    own = systems.load(domain).model.material("link").rgba.copy()
+    for start, near in ((UPRIGHT[domain], _base.REWARD_RGBA), (HANGING[domain], own)):
+        env = envs.load(domain, task, q0=start, init_noise=0.0, visualize_reward=True)
+        assert env.task.visualize_reward
+        env.reset()
+        reward = env.step(np.zeros(nu)).reward
+        blend = reward ** 4
+        np.testing.assert_allclose(env.physics.named.model.mat_rgba["link"],
+                                   blend * _base.REWARD_RGBA + (1 - blend) * own, atol=1e-6)
+        np.testing.assert_allclose(env.physics.named.model.mat_rgba["link"], near, atol=0.05)
+    plain = envs.load(domain, task, q0=UPRIGHT[domain], init_noise=0.0)
+    plain.reset()
+    plain.step(np.zeros(nu))
+    np.testing.assert_array_equal(plain.physics.named.model.mat_rgba["link"], own)
+
+
 # --- bad input ------------------------------------------------------------------------------
 @pytest.mark.parametrize("args,kwargs,match", [
     (("pendulm", "swingup"), {}, r"unknown domain 'pendulm'; known domains: pendulum, cartpole"),
@@ -313,10 +373,27 @@ def test_steps_are_the_recorded_ones():
     (("pendulum", "swingup"), {"random": "seed"}, r"random must be None, an int seed >= 0"),
     (("pendulum", "swingup"), {"random": -1}, r"random must be None, an int seed >= 0"),
     (("pendulum", "swingup"), {"random": 1.5}, r"random must be None, an int seed >= 0"),
+    (("pendulum", "swingup"), {"task_kwargs": {"time_limit": 4.0}},
+     r"^unknown task option\(s\) 'time_limit' for pendulum swingup \('time_limit': environment "
+     r"option\); known task options: u_max, init_noise, q0, v0, random$"),
+    (("pendulum", "swingup"), {"environment_kwargs": {"u_max": 2.0, "n_sub_steps": 2}},
+     r"^unknown environment option\(s\) 'n_sub_steps', 'u_max' for pendulum swingup \('u_max': "
+     r"task option\); known environment options: time_limit, flat_observation$"),
+    (("cartpole", "swingup"), {"task_kwargs": {"random": 0}, "random": 1},
+     r"^option\(s\) 'random' given twice: as a keyword and in task_kwargs"),
+    (("cartpole", "swingup"), {"environment_kwargs": {"time_limit": 2.0}, "time_limit": 2.0},
+     r"option\(s\) 'time_limit' given twice"),
+    (("cartpole", "swingup"), {"task_kwargs": [("u_max", 2.0)]},
+     r"^task_kwargs must be a dict or None, got \[\('u_max', 2.0\)\]$"),
+    (("cartpole", "swingup"), {"environment_kwargs": "time_limit=2"},
+     r"^environment_kwargs must be a dict or None"),
+    (("cartpole", "swingup"), {"task_kwargs": {"u_max": -1.0}}, r"u_max must be a finite number > 0"),
+    (("cartpole", "swingup"), {"visualize_reward": 1}, r"visualize_reward must be True or False"),
 ])
 def test_bad_names_and_options_are_refused(args, kwargs, match):
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(ValueError, match=match) as caught:
         envs.load(*args, **kwargs)
+    assert "\n" not in str(caught.value)
 
 
 def test_bad_actions_are_refused_and_limits_are_options():

@@ -2,9 +2,10 @@
 the project's own MJCF, with a `dm_control.suite.base.Task`), and as gymnasium ids.
 
     >>> from symoden_bench import envs
-    >>> env = envs.load("cartpole", "swingup", random=0)      # dm_env API
+    >>> env = envs.load("cartpole", "swingup", task_kwargs={"random": 0})   # as dm_control's suite
+    >>> env = envs.load("cartpole", "swingup", random=0)                    # the same
     >>> ts = env.reset(); ts = env.step([1.0])
-    >>> envs.ALL_TASKS[0]
+    >>> envs.BENCHMARKING[0]
     ('pendulum', 'swingup')
     >>> import gymnasium; genv = gymnasium.make("symoden_bench/cartpole-swingup-v0", u_max=5.0)
     >>> flat = gymnasium.wrappers.FlattenObservation(genv)   # x = task.observe(q, v), a Box
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import importlib.util
 import inspect
+from collections.abc import Mapping
 
 from dm_control.rl import control
 
@@ -31,14 +33,33 @@ _DOMAINS = {"pendulum": pendulum.TASKS, **cartpole.TASKS, **acrobot.TASKS}
 
 ALL_TASKS: tuple[tuple[str, str], ...] = tuple(
     (domain, task) for domain, by_task in _DOMAINS.items() for task in by_task)
-"""Every (domain, task) pair `load` accepts."""
+"""Every (domain, task) pair `load` accepts: `BENCHMARKING` and `EXTRA` together."""
+
+BENCHMARKING: tuple[tuple[str, str], ...] = tuple(p for p in ALL_TASKS if p[1] == "swingup")
+"""The tasks a benchmark reports (as dm_control's suite.BENCHMARKING): the underactuated
+swing-ups of the pendulum, the cartpole and the acrobot, from hanging."""
+
+EXTRA: tuple[tuple[str, str], ...] = tuple(p for p in ALL_TASKS if p not in BENCHMARKING)
+"""The other tasks (as dm_control's suite.EXTRA): the fully-actuated cartpole's and acrobot's
+``upright``, the paper's energy-shaping scenarios."""
+
+ENVIRONMENT_OPTIONS = ("time_limit", "flat_observation")
+"""The options of the Environment (`load`'s environment_kwargs): time_limit in s,
+flat_observation (dm_control's: one ``observations`` array); every other option is the Task's
+(task_kwargs)."""
 
 GYM_NAMESPACE = "symoden_bench"
 
 
 def options(domain: str, task: str) -> tuple[str, ...]:
-    """The keyword options `load` accepts for ``domain``'s ``task``."""
+    """The keyword options `load` accepts for ``domain``'s ``task``: the Task's and the
+    Environment's (`ENVIRONMENT_OPTIONS`) in one tuple."""
     return tuple(inspect.signature(_factory(domain, task)).parameters)
+
+
+def task_options(domain: str, task: str) -> tuple[str, ...]:
+    """The options of ``domain``'s ``task`` that go to its Task (`load`'s task_kwargs)."""
+    return tuple(k for k in options(domain, task) if k not in ENVIRONMENT_OPTIONS)
 
 
 def _factory(domain: str, task: str):
@@ -51,17 +72,47 @@ def _factory(domain: str, task: str):
     return _DOMAINS[domain][task]
 
 
-def load(domain: str, task: str, **kwargs) -> control.Environment:
-    """The environment of ``domain``'s ``task`` with its options (see `options`; each domain
-    module documents its own: u_max, time_limit, init_noise, q0, v0, random, flat_observation,
-    and cart_limit for the cartpoles). Unknown names or options raise ValueError."""
+def load(domain: str, task: str, task_kwargs: Mapping | None = None,
+         environment_kwargs: Mapping | None = None, visualize_reward: bool = False,
+         **kwargs) -> control.Environment:
+    """The environment of ``domain``'s ``task``, as dm_control's ``suite.load``: task_kwargs go
+    to the Task (see `task_options`: u_max, init_noise, q0, v0, random, and cart_limit for the
+    cartpoles; each domain module documents them), environment_kwargs to the Environment
+    (`ENVIRONMENT_OPTIONS`: time_limit, flat_observation); visualize_reward colours the moving
+    parts by the reward. A plain keyword (``random=0, time_limit=4.0``) goes where its name
+    belongs. Unknown names or options, or an option given twice, raise ValueError."""
     factory = _factory(domain, task)
     known = options(domain, task)
+    merged: dict = {}
+    for where, given, allowed in (
+            ("task", task_kwargs, task_options(domain, task)),
+            ("environment", environment_kwargs, tuple(k for k in known
+                                                      if k in ENVIRONMENT_OPTIONS))):
+        if given is None:
+            continue
+        if not isinstance(given, Mapping):
+            raise ValueError(f"{where}_kwargs must be a dict or None, got {given!r}")
+        unknown = sorted(map(repr, set(given) - set(allowed)))
+        if unknown:
+            other = "environment" if where == "task" else "task"
+            misplaced = sorted(map(repr, set(given) & (set(known) - set(allowed))))
+            hint = f" ({', '.join(misplaced)}: {other} option)" if misplaced else ""
+            raise ValueError(f"unknown {where} option(s) {', '.join(unknown)} for {domain} "
+                             f"{task}{hint}; known {where} options: {', '.join(allowed)}")
+        merged.update(given)
     unknown = sorted(set(kwargs) - set(known))
     if unknown:
         raise ValueError(f"unknown option(s) {', '.join(map(repr, unknown))} for {domain} "
                          f"{task}; known options: {', '.join(known)}")
-    return factory(**kwargs)
+    twice = sorted(set(kwargs) & set(merged))
+    if twice:
+        raise ValueError(f"option(s) {', '.join(map(repr, twice))} given twice: as a keyword "
+                         f"and in task_kwargs or environment_kwargs")
+    if not isinstance(visualize_reward, bool):
+        raise ValueError(f"visualize_reward must be True or False, got {visualize_reward!r}")
+    env = factory(**merged, **kwargs)
+    env.task.visualize_reward = visualize_reward
+    return env
 
 
 def gym_id(domain: str, task: str) -> str:
@@ -132,5 +183,6 @@ def register_gymnasium() -> tuple[str, ...]:
 GYM_IDS = register_gymnasium()
 """The gymnasium ids registered at import (empty without gymnasium and shimmy)."""
 
-__all__ = ["ALL_TASKS", "GYM_IDS", "Physics", "UprightTask", "gym_id", "load", "make_gym",
-           "options", "register_gymnasium", "acrobot", "cartpole", "pendulum"]
+__all__ = ["ALL_TASKS", "BENCHMARKING", "ENVIRONMENT_OPTIONS", "EXTRA", "GYM_IDS", "Physics",
+           "UprightTask", "gym_id", "load", "make_gym", "options", "register_gymnasium",
+           "task_options", "acrobot", "cartpole", "pendulum"]

@@ -33,6 +33,10 @@ SPEED_MARGIN = 5.0
 """rad/s and m/s: past SPEED_TOL by this, the stillness factor falls to its floor's 0.1 share."""
 INIT_NOISE = 0.05
 """Default half-width of the uniform perturbation of the start: rad or m on q, per s on v."""
+REWARD_MATERIALS = ("link", "link2", "cart")
+"""The MJCF materials (mjcf/scene.xml) that `visualize_reward` colours by the reward."""
+REWARD_RGBA = np.array([0.25, 0.85, 0.35, 1.0])
+"""The colour of those materials at reward 1 (their own at reward 0)."""
 
 
 def wrap(a):
@@ -91,6 +95,9 @@ class UprightTask(base.Task):
 
     Options: u_max (a number or one per actuator, > 0), init_noise (>= 0), q0 and v0 (nq,) the
     unperturbed start (default q_start, at rest), random (None, an int seed or a RandomState).
+
+    ``visualize_reward`` (dm_control's flag) colours the moving parts from their own colour
+    (reward 0) to REWARD_RGBA (reward 1), blended by reward^4 as dm_control's suite does.
     """
 
     system: ClassVar[str]
@@ -142,7 +149,7 @@ class UprightTask(base.Task):
         physics.data.qpos[:] = self.q0 + self.random.uniform(-s, s, nq)
         physics.data.qvel[:] = self.v0 + self.random.uniform(-s, s, nq)
         physics.data.ctrl[:] = 0.0
-        super().initialize_episode(physics)
+        super().initialize_episode(physics)     # dm_control's: after_step, colours the start
 
     def action_spec(self, physics: Physics) -> specs.BoundedArray:
         """u (nu,) float64 within +-u_max."""
@@ -160,6 +167,15 @@ class UprightTask(base.Task):
         if not np.all(np.isfinite(u)):
             raise ValueError(f"action has a non-finite entry: {u}")
         physics.set_control(np.clip(u, -self.u_max, self.u_max))
+
+    def after_step(self, physics: Physics) -> None:
+        """Colour by the reward if asked (`visualize_reward`); nothing here touches the state."""
+        if self.visualize_reward:
+            blend = self.get_reward(physics) ** 4
+            rgba = physics.named.model.mat_rgba
+            for name in REWARD_MATERIALS:
+                own = self.sys.model.material(name).rgba
+                rgba[name] = blend * REWARD_RGBA + (1.0 - blend) * own
 
     def get_observation(self, physics: Physics) -> OrderedDict:
         """``position`` (obs_dim - nq,) and ``velocity`` (nq,): the benchmark task's observation."""
@@ -214,6 +230,7 @@ class UprightTask(base.Task):
     @property
     def xml_path(self) -> Path:
         return self.sys.xml_path
+
 
 
 def environment(task_cls: type[UprightTask], *, time_limit: float | None = None,
