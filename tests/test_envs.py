@@ -21,6 +21,7 @@ from dm_control.suite import base
 from dm_env import specs, test_utils
 
 from symoden_bench import envs, systems
+from symoden_bench.envs import success
 
 UPRIGHT = {"pendulum": (math.pi,), "cartpole": (0.0, 0.0), "cartpole-fa": (0.0, 0.0),
            "acrobot": (math.pi, 0.0), "acrobot-fa": (math.pi, 0.0)}
@@ -418,45 +419,169 @@ def test_flat_observation_is_the_task_observation():
                                   env.task.learning_task.observe(*env.physics.state_qv()))
 
 
+# --- success, the rule of envs.success -------------------------------------------------------
+def _verdicts_by_hand(env, steps_u):
+    """(reached, held) after each step of ``env`` from reset under the actions ``steps_u``,
+    computed here from the rule's words (not envs.success.Clock), and the task's own."""
+    need = round(success.HOLD_S / env.task.learning_task.dt)
+    env.reset()
+    run, ever, broken, mine, its = 0, False, False, [], []
+    for u in steps_u:
+        ts = env.step(u)
+        q, v = env.physics.state_qv()
+        ok = (np.abs(env.task.tilts(q)).max() <= success.TILT_TOL
+              and np.abs(v).max() <= success.SPEED_TOL)
+        run = run + 1 if ok else 0
+        ever = ever or run >= need
+        broken = broken or abs(q[0]) > getattr(env.task, "cart_limit", np.inf)
+        mine.append((ever and not broken, run >= need and not broken))
+        its.append((env.task.reached, env.task.held))
+        if ts.last():
+            break
+    return mine, its
+
+
+def test_success_reached_and_held_follow_the_rule():
+    need = round(success.HOLD_S / 0.05)
+    # held up by a PD law for 30 steps, then turned by a constant torque: reached, not held
+    env = envs.load("pendulum", "swingup", q0=(math.pi + 0.05,), init_noise=0.0)
+    env.reset()
+    law = []
+    for k in range(200):
+        q, v = env.physics.state_qv()
+        u = -30.0 * (q - math.pi) - 8.0 * v if k < 30 else np.array([5.0])
+        law.append(u)
+        env.step(u)
+    mine, its = _verdicts_by_hand(env, law)
+    assert its == mine
+    first = [r for r, _ in its].index(True)
+    assert need - 1 <= first < 30 and its[29] == (True, True) and its[-1] == (True, False)
+    # held to the end
+    env = envs.load("pendulum", "swingup", q0=(math.pi + 0.05,), init_noise=0.0)
+    env.reset()
+    law = []
+    for _ in range(200):
+        q, v = env.physics.state_qv()
+        u = -30.0 * (q - math.pi) - 8.0 * v
+        law.append(u)
+        env.step(u)
+    mine, its = _verdicts_by_hand(env, law)
+    assert its == mine and its[-1] == (True, True)
+    # at rest exactly upright from the start: reached at the HOLD_S-th sample, not before
+    env = envs.load("cartpole", "swingup", q0=(0.0, 0.0), init_noise=0.0)
+    mine, its = _verdicts_by_hand(env, [np.zeros(1)] * 80)
+    assert its == mine and [r for r, _ in its].index(True) == round(success.HOLD_S / 0.02) - 1
+    # a cart upright and still on the rail, then pushed off it: fails, whatever it reached
+    env = envs.load("cartpole", "swingup", q0=(2.0, 0.0), init_noise=0.0)
+    push = [np.zeros(1)] * 60 + [np.array([10.0])] * 200
+    mine, its = _verdicts_by_hand(env, push)
+    assert its == mine
+    assert its[59] == (True, True) and its[-1] == (False, False) and len(its) < len(push)
+    fresh = envs.load("cartpole", "swingup")
+    assert (fresh.task.reached, fresh.task.held) == (False, False)      # before any step
+    fresh.reset()
+    assert (fresh.task.reached, fresh.task.held) == (False, False)
+
+
+def test_gymnasium_info_has_the_rules_verdict_on_every_step():
+    import gymnasium
+
+    env = gymnasium.make("symoden_bench/cartpole-swingup-v0", q0=(2.0, 0.0), init_noise=0.0)
+    try:
+        _, info = env.reset(seed=0)
+        assert info["is_success"] is False and info["reached"] is False
+        seen = []
+        for k in range(300):
+            _, _, terminated, truncated, info = env.step(np.zeros(1) if k < 60 else [10.0])
+            assert type(info["is_success"]) is bool and type(info["reached"]) is bool
+            task = env.unwrapped.task
+            assert (info["reached"], info["is_success"]) == (task.reached, task.held)
+            seen.append((info["reached"], info["is_success"]))
+            if terminated or truncated:
+                break
+        assert terminated and seen[59] == (True, True) and seen[-1] == (False, False)
+        _, info = env.reset(seed=1)                         # a new episode starts over
+        assert info["is_success"] is False and info["reached"] is False
+    finally:
+        env.close()
+
+
 # --- gymnasium -----------------------------------------------------------------------------
-ADVISORY = (r"recommend using a symmetric and normalized space",
-            r"observation space (minimum|maximum) value is -?infinity")
-"""check_env's advice that these physical environments decline (actions in N and N m,
-velocities unbounded); any other warning fails."""
+ACTION_ADVICE = r".*recommend using a symmetric and normalized space"
+"""check_env's advice on the action space, which these physical environments decline (actions
+in N and N m, limited at u_max): the only warning the gymnasium tests let pass."""
 
 
 @pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
-def test_gymnasium_ids_pass_check_env(domain, task):
+def test_gymnasium_ids_pass_check_env_with_bounded_box_observations(domain, task):
     import gymnasium
-    from gymnasium.utils.env_checker import check_env
+    from gymnasium.utils.env_checker import check_env, check_space_limit
 
     env_id = f"symoden_bench/{domain}-{task}-v0"
     assert env_id in envs.GYM_IDS and env_id in gymnasium.registry
     env = gymnasium.make(env_id)
     try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            warnings.filterwarnings("ignore", message=ACTION_ADVICE, category=UserWarning)
             check_env(env.unwrapped)
-        other = [str(w.message) for w in caught
-                 if not any(re.search(p, str(w.message)) for p in ADVISORY)]
-        assert not other
+            check_env(env.unwrapped)   # twice: the first must not have changed the class
+        space, learning = env.observation_space, env.unwrapped.task.learning_task
+        assert type(space) is gymnasium.spaces.Box and space.dtype == np.float64
+        assert space.shape == (learning.obs_dim,)
+        assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
+        for name, lo, hi in zip(learning.obs_names, space.low, space.high):
+            bound = (1.0 if name.startswith(("cos ", "sin ")) else
+                     2 * env.unwrapped.task.cart_limit if name == "x" else
+                     float(np.finfo(np.float32).max))
+            assert (lo, hi) == (-bound, bound), name
         obs, _ = env.reset(seed=5)
-        assert env.unwrapped.task.learning_task.system == domain
-        np.testing.assert_array_equal(
-            _x(obs), env.unwrapped.task.learning_task.observe(*env.unwrapped.physics.state_qv()))
+        assert obs.dtype == np.float64 and obs in space
+        np.testing.assert_array_equal(obs, learning.observe(*env.unwrapped.physics.state_qv()))
+        obs, *_ = env.step(env.action_space.sample())
+        np.testing.assert_array_equal(obs, learning.observe(*env.unwrapped.physics.state_qv()))
         assert env.action_space.shape == env.unwrapped.action_spec().shape
-        assert env.unwrapped.metadata["render_fps"] == pytest.approx(
-            1 / env.unwrapped.task.learning_task.dt)
+        assert env.unwrapped.metadata["render_fps"] == pytest.approx(1 / learning.dt)
     finally:
         env.close()
-    flat = gymnasium.wrappers.FlattenObservation(gymnasium.make(env_id))
+    # today's Dict, on request: the same x, but unbounded (check_env warns of it)
+    old = gymnasium.make(env_id, obs_type="dict")
     try:
-        obs, _ = flat.reset(seed=6)
-        u = flat.unwrapped
-        assert flat.observation_space.shape == (u.task.learning_task.obs_dim,)
-        np.testing.assert_array_equal(obs, u.task.learning_task.observe(*u.physics.state_qv()))
+        assert list(old.observation_space) == ["position", "velocity"]
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check_space_limit(old.observation_space, "observation")
+        assert any("infinity" in str(w.message) for w in caught)
+        flat = gymnasium.wrappers.FlattenObservation(old)
+        obs, _ = flat.reset(seed=5)
+        box = gymnasium.make(env_id)
+        np.testing.assert_array_equal(obs, box.reset(seed=5)[0])
+        box.close()
     finally:
-        flat.close()
+        old.close()
+
+
+@pytest.mark.parametrize("domain,task", CARTS, ids=_ids(CARTS))
+def test_the_step_that_leaves_the_rail_is_inside_the_box(domain, task):
+    import gymnasium
+
+    env = gymnasium.make(envs.gym_id(domain, task), q0=(2.0, math.pi), v0=(4.0, 0.0),
+                         init_noise=0.0)
+    try:
+        obs, _ = env.reset(seed=0)
+        for _ in range(50):
+            obs, _, terminated, truncated, _ = env.step(np.zeros(env.action_space.shape))
+            assert obs in env.observation_space
+            if terminated or truncated:
+                break
+        assert terminated and 2.4 < obs[0] <= env.observation_space.high[0] == 4.8
+    finally:
+        env.close()
+
+
+def test_gymnasium_obs_type_is_checked():
+    with pytest.raises(ValueError, match=r"^obs_type must be one of box, dict, got 'flat'$"):
+        envs.make_gym("pendulum", "swingup", obs_type="flat")
 
 
 def test_gymnasium_options_and_termination():

@@ -4,18 +4,21 @@ the project's own MJCF, with a `dm_control.suite.base.Task`), and as gymnasium i
     >>> from symoden_bench import envs
     >>> env = envs.load("cartpole", "swingup", task_kwargs={"random": 0})   # as dm_control's suite
     >>> env = envs.load("cartpole", "swingup", random=0)                    # the same
-    >>> ts = env.reset(); ts = env.step([1.0])
+    >>> ts = env.reset(); ts = env.step([1.0]); env.task.held
+    False
     >>> envs.BENCHMARKING[0]
     ('pendulum', 'swingup')
     >>> import gymnasium; genv = gymnasium.make("symoden_bench/cartpole-swingup-v0", u_max=5.0)
-    >>> flat = gymnasium.wrappers.FlattenObservation(genv)   # x = task.observe(q, v), a Box
+    >>> x, info = genv.reset(seed=0)          # x: a Box (obs_dim,) float64, task.observe(q, v)
 
 Domains are the systems' names; tasks are ``swingup`` (pendulum, cartpole, acrobot: from hanging)
 and ``upright`` (cartpole-fa, acrobot-fa). Every environment steps at its learning task's dt
 (n_sub_steps MJCF timesteps of dt / 4), has a time limit, finite actuator limits and rewards in
 [0, 1]; the domain modules' docstrings give each one's limits and why. Importing this package
 registers the gymnasium ids ``symoden_bench/<domain>-<task>-v0`` (through shimmy's
-``DmControlCompatibilityV0``) where gymnasium and shimmy are installed.
+``DmControlCompatibilityV0``) where gymnasium and shimmy are installed: each with a Box
+observation with finite bounds, and ``info["is_success"]``, the success rule's verdict
+(`envs.success`).
 """
 
 from __future__ import annotations
@@ -24,9 +27,10 @@ import importlib.util
 import inspect
 from collections.abc import Mapping
 
+import numpy as np
 from dm_control.rl import control
 
-from symoden_bench.envs import acrobot, cartpole, pendulum
+from symoden_bench.envs import acrobot, cartpole, pendulum, success
 from symoden_bench.envs._base import Physics, UprightTask
 
 _DOMAINS = {"pendulum": pendulum.TASKS, **cartpole.TASKS, **acrobot.TASKS}
@@ -47,6 +51,10 @@ ENVIRONMENT_OPTIONS = ("time_limit", "flat_observation")
 """The options of the Environment (`load`'s environment_kwargs): time_limit in s,
 flat_observation (dm_control's: one ``observations`` array); every other option is the Task's
 (task_kwargs)."""
+
+OBS_TYPES = ("box", "dict")
+"""The gymnasium observations: ``box``, x (obs_dim,) float64 with finite bounds (the ids'
+default), or ``dict``, the dm_env observation (``position``, ``velocity``) as shimmy gives it."""
 
 GYM_NAMESPACE = "symoden_bench"
 
@@ -122,11 +130,14 @@ def gym_id(domain: str, task: str) -> str:
 
 
 def make_gym(domain: str, task: str, render_mode: str | None = None,
-             render_kwargs: dict | None = None, **kwargs):
-    """The gymnasium environment (shimmy's ``DmControlCompatibilityV0``) of `load`'s; its
-    ``metadata["render_fps"]`` is 1 / dt, one frame per control step."""
+             render_kwargs: dict | None = None, obs_type: str = "box", **kwargs):
+    """The gymnasium environment (shimmy's ``DmControlCompatibilityV0``) of `load`'s (``kwargs``
+    as `load` takes them, task_kwargs and environment_kwargs too). Observations as ``obs_type``
+    says (`OBS_TYPES`); ``info`` has ``is_success`` and ``reached`` (`UprightTask.held`,
+    `UprightTask.reached`) after reset and every step; ``metadata["render_fps"]`` is 1 / dt, one
+    frame per control step."""
     env = _gym_class()(load(domain, task, **kwargs), render_mode=render_mode,
-                       render_kwargs=render_kwargs)
+                       render_kwargs=render_kwargs, obs_type=obs_type)
     # shimmy 2.0.1 writes control_timestep * 1000 (ms, not frames per s) into its class's metadata
     env.metadata = {**env.metadata, "render_fps": 1.0 / env.dt}
     return env
@@ -136,20 +147,42 @@ _GYM_CLASS = None
 
 
 def _gym_class():
-    """shimmy's DmControlCompatibilityV0, except that a step after the episode ended raises
-    gymnasium's ResetNeeded: passed through, dm_control would reset itself, drop the action and
-    return a fresh start with reward 0 and no end flag."""
+    """shimmy's DmControlCompatibilityV0 with a Box observation (or its Dict), the success rule in
+    ``info``, and a step after the episode ended raising gymnasium's ResetNeeded: passed through,
+    dm_control would reset itself, drop the action and return a fresh start with reward 0 and no
+    end flag."""
     global _GYM_CLASS
     if _GYM_CLASS is None:
+        from gymnasium import spaces
         from gymnasium.error import ResetNeeded
+        from gymnasium.utils import EzPickle
         from shimmy.dm_control_compatibility import DmControlCompatibilityV0
 
         class Env(DmControlCompatibilityV0):
             _ended = False
 
+            def __init__(self, env, render_mode=None, render_kwargs=None, obs_type="box"):
+                if obs_type not in OBS_TYPES:
+                    raise ValueError(f"obs_type must be one of {', '.join(OBS_TYPES)}, got "
+                                     f"{obs_type!r}")
+                super().__init__(env, render_mode=render_mode, render_kwargs=render_kwargs)
+                EzPickle.__init__(self, env, render_mode, render_kwargs, obs_type)
+                self.obs_type = obs_type
+                if obs_type == "box":
+                    low, high = env.task.observation_bounds()
+                    self.observation_space = spaces.Box(low, high, dtype=np.float64)
+
+            def _out(self, obs, info):
+                if self.obs_type == "box":
+                    obs = np.concatenate([np.asarray(v, dtype=np.float64).ravel()
+                                          for v in obs.values()])
+                task = self._env.task
+                info.update(is_success=task.held, reached=task.reached)
+                return obs, info
+
             def reset(self, *args, **kwargs):
                 self._ended = False
-                return super().reset(*args, **kwargs)
+                return self._out(*super().reset(*args, **kwargs))
 
             def step(self, action):
                 if self._ended:
@@ -157,6 +190,7 @@ def _gym_class():
                                       "reset() before step()")
                 obs, reward, terminated, truncated, info = super().step(action)
                 self._ended = bool(terminated or truncated)
+                obs, info = self._out(obs, info)
                 return obs, reward, terminated, truncated, info
 
         Env.__name__ = Env.__qualname__ = "SymodenBenchEnv"
@@ -183,6 +217,6 @@ def register_gymnasium() -> tuple[str, ...]:
 GYM_IDS = register_gymnasium()
 """The gymnasium ids registered at import (empty without gymnasium and shimmy)."""
 
-__all__ = ["ALL_TASKS", "BENCHMARKING", "ENVIRONMENT_OPTIONS", "EXTRA", "GYM_IDS", "Physics",
-           "UprightTask", "gym_id", "load", "make_gym", "options", "register_gymnasium",
-           "task_options", "acrobot", "cartpole", "pendulum"]
+__all__ = ["ALL_TASKS", "BENCHMARKING", "ENVIRONMENT_OPTIONS", "EXTRA", "GYM_IDS", "OBS_TYPES",
+           "Physics", "UprightTask", "gym_id", "load", "make_gym", "options",
+           "register_gymnasium", "task_options", "acrobot", "cartpole", "pendulum", "success"]

@@ -22,6 +22,7 @@ from dm_control.utils import rewards
 from dm_env import specs
 
 from symoden_bench import systems, tasks
+from symoden_bench.envs import success
 
 ANGLE_TOL = 0.05
 """rad: a link within this of upright earns its full uprightness (control.py's success rule)."""
@@ -33,6 +34,11 @@ SPEED_MARGIN = 5.0
 """rad/s and m/s: past SPEED_TOL by this, the stillness factor falls to its floor's 0.1 share."""
 INIT_NOISE = 0.05
 """Default half-width of the uniform perturbation of the start: rad or m on q, per s on v."""
+UNBOUNDED = float(np.finfo(np.float32).max)
+"""The observation bound of a coordinate nothing bounds (velocities): float32's largest finite
+number, as gymnasium's CartPole declares its velocities. Finite, so gymnasium's check_env does
+not warn of an infinite bound, and far beyond any state MuJoCo integrates (it resets a state with
+|v| > 1e10); nothing is clipped to it."""
 REWARD_MATERIALS = ("link", "link2", "cart")
 """The MJCF materials (mjcf/scene.xml) that `visualize_reward` colours by the reward."""
 REWARD_RGBA = np.array([0.25, 0.85, 0.35, 1.0])
@@ -96,6 +102,9 @@ class UprightTask(base.Task):
     Options: u_max (a number or one per actuator, > 0), init_noise (>= 0), q0 and v0 (nq,) the
     unperturbed start (default q_start, at rest), random (None, an int seed or a RandomState).
 
+    Success (`symoden_bench.envs.success`, the closed loop's rule): after every step, `reached`
+    and `held` say whether the episode so far has been upright and still for HOLD_S at some time,
+    and over its last HOLD_S; both turn False for good once a rule of the task is broken.
     ``visualize_reward`` (dm_control's flag) colours the moving parts from their own colour
     (reward 0) to REWARD_RGBA (reward 1), blended by reward^4 as dm_control's suite does.
     """
@@ -112,6 +121,8 @@ class UprightTask(base.Task):
     """Default episode length, s."""
     offset_margin: float = 2.4
     """m: a translational offset this far past OFFSET_TOL drops its centring factor to 0.55."""
+    position_bound: float = UNBOUNDED
+    """m: the observation bound of a translational coordinate (none but the cart's has one)."""
 
     def __init__(self, *, u_max=None, init_noise: float = INIT_NOISE, q0=None, v0=None,
                  random=None):
@@ -141,6 +152,8 @@ class UprightTask(base.Task):
         self.init_noise = float(init_noise)
         self.q0 = _vector("q0", self.q_start if q0 is None else q0, nq)
         self.v0 = _vector("v0", np.zeros(nq) if v0 is None else v0, nq)
+        self._clock: success.Clock | None = None
+        self._broken = False
 
     # --- the suite's Task interface ------------------------------------------------------------
     def initialize_episode(self, physics: Physics) -> None:
@@ -150,6 +163,8 @@ class UprightTask(base.Task):
         physics.data.qvel[:] = self.v0 + self.random.uniform(-s, s, nq)
         physics.data.ctrl[:] = 0.0
         super().initialize_episode(physics)     # dm_control's: after_step, colours the start
+        self._clock = success.Clock(1, self.learning_task.dt)   # the start is not a sample
+        self._broken = False
 
     def action_spec(self, physics: Physics) -> specs.BoundedArray:
         """u (nu,) float64 within +-u_max."""
@@ -169,7 +184,12 @@ class UprightTask(base.Task):
         physics.set_control(np.clip(u, -self.u_max, self.u_max))
 
     def after_step(self, physics: Physics) -> None:
-        """Colour by the reward if asked (`visualize_reward`); nothing here touches the state."""
+        """Count the new state for the success rule; colour by the reward if asked
+        (`visualize_reward`). Nothing here touches the state."""
+        q, v = physics.state_qv()
+        self._broken = self._broken or self.out_of_range(q)
+        if self._clock is not None:
+            self._clock.tick(np.atleast_1d(success.upright_and_still(self.tilts(q), v)))
         if self.visualize_reward:
             blend = self.get_reward(physics) ** 4
             rgba = physics.named.model.mat_rgba
@@ -231,6 +251,26 @@ class UprightTask(base.Task):
     def xml_path(self) -> Path:
         return self.sys.xml_path
 
+    @property
+    def reached(self) -> bool:
+        """Whether this episode, so far, was upright and still for HOLD_S without a break at some
+        time (`envs.success`) and broke no rule of the task; False before the first step."""
+        return self._clock is not None and bool(self._clock.reached[0]) and not self._broken
+
+    @property
+    def held(self) -> bool:
+        """Whether this episode was upright and still over its last HOLD_S (`envs.success`) and
+        broke no rule of the task: the verdict of success at its end."""
+        return self._clock is not None and bool(self._clock.held[0]) and not self._broken
+
+    def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high), (obs_dim,) each, of the flat observation x: +-position_bound on a
+        translational coordinate, +-1 on cos and sin, +-UNBOUNDED on velocities."""
+        nr, m, nq = len(self.sys.translational), len(self.sys.angles), self.sys.nq
+        high = np.concatenate([np.full(nr, self.position_bound), np.ones(2 * m),
+                               np.full(nq, UNBOUNDED)])
+        assert high.shape == (self.learning_task.obs_dim,)
+        return -high, high
 
 
 def environment(task_cls: type[UprightTask], *, time_limit: float | None = None,

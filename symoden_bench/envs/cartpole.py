@@ -7,7 +7,10 @@ phidot).
 
 The rail's range is a rule of the task, not of the MJCF: an episode whose cart goes past
 |x| > cart_limit (2.4 m by default, as in gymnasium's CartPole) ends there as terminal
-(discount 0). The reward's centring factor has the same margin.
+(discount 0). The reward's centring factor has the same margin. The observation bounds x by
++-2 cart_limit (gymnasium's CartPole bounds its x by twice its x_threshold): the step that leaves
+the rail ends beyond cart_limit, within 2 cart_limit unless the cart moved more than cart_limit in
+one dt (|xdot| > 120 m/s at the defaults).
 
 Actuator limits: |force| <= 10 N by default (gymnasium's force_mag); the hinge torque of
 ``cartpole-fa`` |u_1| <= 10 N m (four times the largest gravity torque m_p g l = 2.45 N m, above the
@@ -36,6 +39,7 @@ class _Cart(UprightTask):
             raise ValueError(f"cart_limit must be a finite number > 0, got {cart_limit!r}")
         super().__init__(**options)
         self.cart_limit = self.offset_margin = float(cart_limit)
+        self.position_bound = 2.0 * self.cart_limit
 
     def tilts(self, q):
         return wrap(np.array([q[1]]))
