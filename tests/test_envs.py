@@ -584,6 +584,96 @@ def test_gymnasium_obs_type_is_checked():
         envs.make_gym("pendulum", "swingup", obs_type="flat")
 
 
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_gymnasium_time_limit_ends_the_episode_at_its_length(domain, task):
+    import gymnasium
+
+    env_id = envs.gym_id(domain, task)
+    n = envs.episode_steps(domain, task)
+    assert n == envs.load(domain, task).task.n_steps == {
+        "pendulum": 200, "cartpole": 500, "cartpole-fa": 400, "acrobot": 400,
+        "acrobot-fa": 400}[domain]
+    spec = gymnasium.spec(env_id)
+    assert spec.max_episode_steps == n and spec.reward_threshold == envs.reward_threshold(
+        domain, task) == n / 2
+
+    def ends(env):
+        """(steps, terminated, truncated) of a zero-action episode; no earlier flag set."""
+        env.reset(seed=0)
+        for k in range(1, n + 2):
+            _, _, terminated, truncated, _ = env.step(np.zeros(env.action_space.shape))
+            if terminated or truncated:
+                return k, terminated, truncated
+        return None
+
+    made = gymnasium.make(env_id)
+    limit = made
+    while not isinstance(limit, gymnasium.wrappers.TimeLimit):
+        limit = limit.env
+    assert limit._max_episode_steps == n
+    assert ends(made) == (n, False, True) and limit._elapsed_steps == n
+    # without gymnasium's TimeLimit the dm_control episode ends at the same step, the same way
+    assert ends(gymnasium.make(env_id, max_episode_steps=-1)) == (n, False, True)
+    # and TimeLimit alone ends a shorter one, the dm_control episode going on beneath it
+    short = gymnasium.make(env_id, max_episode_steps=7)
+    assert ends(short) == (7, False, True) and not short.unwrapped._ended
+    for e in (made, short):
+        e.close()
+
+
+def test_a_longer_time_limit_needs_its_max_episode_steps():
+    import gymnasium
+
+    def steps(env):
+        env.reset(seed=0)
+        k = 0
+        while True:
+            k += 1
+            *_, terminated, truncated, _ = env.step(np.zeros(1))
+            if terminated or truncated:
+                return k
+
+    assert steps(gymnasium.make("symoden_bench/pendulum-swingup-v0", time_limit=12.0,
+                                max_episode_steps=240)) == 240
+    # as register_gymnasium says: without it, gymnasium's TimeLimit cuts at the default 200
+    cut = gymnasium.make("symoden_bench/pendulum-swingup-v0", time_limit=12.0)
+    assert steps(cut) == 200 and cut.unwrapped.task.n_steps == 240
+
+
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_reward_threshold_parts_the_true_model_controller_from_doing_nothing(domain, task):
+    """The true-model controller's episode (seed 0, the id's defaults) clears the id's
+    reward_threshold and ends with is_success; a zero-action episode does neither."""
+    import gymnasium
+
+    from symoden_bench import control
+    from symoden_bench.controllers.model import ControlModel
+    from symoden_bench.controllers.shaping import EnergyShapingControl
+    from symoden_bench.controllers.swingup import SwingUpLQR
+
+    env = gymnasium.make(envs.gym_id(domain, task))
+    u_max, cm = env.unwrapped.task.u_max, ControlModel.truth(domain)
+    if task == "swingup":
+        law = SwingUpLQR(cm, u_max=u_max)
+    else:
+        law = EnergyShapingControl(cm, u_max, **control.SCENARIOS[f"{domain}-upright"].law)
+    threshold = env.spec.reward_threshold
+    for policy, clears in ((law, True), (None, False)):
+        if policy is not None:
+            policy.reset(1)
+        x, _ = env.reset(seed=0)
+        total, done = 0.0, False
+        while not done:
+            u = (np.zeros(len(u_max)) if policy is None else
+                 np.clip(np.asarray(policy(x[None]), dtype=np.float64).reshape(-1),
+                         -u_max, u_max))
+            x, reward, terminated, truncated, info = env.step(u)
+            total += reward
+            done = terminated or truncated
+        assert truncated and (total >= threshold) is clears and info["is_success"] is clears
+    env.close()
+
+
 def test_gymnasium_options_and_termination():
     import gymnasium
 

@@ -16,9 +16,10 @@ and ``upright`` (cartpole-fa, acrobot-fa). Every environment steps at its learni
 (n_sub_steps MJCF timesteps of dt / 4), has a time limit, finite actuator limits and rewards in
 [0, 1]; the domain modules' docstrings give each one's limits and why. Importing this package
 registers the gymnasium ids ``symoden_bench/<domain>-<task>-v0`` (through shimmy's
-``DmControlCompatibilityV0``) where gymnasium and shimmy are installed: each with a Box
-observation with finite bounds, and ``info["is_success"]``, the success rule's verdict
-(`envs.success`).
+``DmControlCompatibilityV0``) where gymnasium and shimmy are installed: each with its episode's
+length as ``max_episode_steps`` (gymnasium's TimeLimit ends it, at the step where the dm_control
+episode ends too) and a ``reward_threshold``; a Box observation with finite bounds; and
+``info["is_success"]``, the success rule's verdict (`envs.success`).
 """
 
 from __future__ import annotations
@@ -30,10 +31,12 @@ from collections.abc import Mapping
 import numpy as np
 from dm_control.rl import control
 
+from symoden_bench import tasks as _tasks
 from symoden_bench.envs import acrobot, cartpole, pendulum, success
 from symoden_bench.envs._base import Physics, UprightTask
 
 _DOMAINS = {"pendulum": pendulum.TASKS, **cartpole.TASKS, **acrobot.TASKS}
+_CLASSES = {"pendulum": pendulum.CLASSES, **cartpole.CLASSES, **acrobot.CLASSES}
 
 ALL_TASKS: tuple[tuple[str, str], ...] = tuple(
     (domain, task) for domain, by_task in _DOMAINS.items() for task in by_task)
@@ -123,6 +126,27 @@ def load(domain: str, task: str, task_kwargs: Mapping | None = None,
     return env
 
 
+def episode_steps(domain: str, task: str) -> int:
+    """Control steps of an episode of ``domain``'s ``task`` at its default time limit: the
+    gymnasium id's ``max_episode_steps``."""
+    _factory(domain, task)
+    cls = _CLASSES[domain][task]
+    return round(cls.time_limit_default / _tasks.get(cls.benchmark_task).dt)
+
+
+def reward_threshold(domain: str, task: str) -> float:
+    """The gymnasium id's ``reward_threshold``: half the episode's steps, what an episode earns
+    that is upright at rest (reward 1) over its second half.
+
+    The true-model controllers (`symoden_bench.controllers`: swing-up + LQR for the swing-ups,
+    the paper's energy shaping for the fully-actuated uprights) clear it on every one of 20
+    seeded episodes at the default options, and zero or uniformly random actions on none
+    (measured: worst true-model return / threshold / best other return, of 200, 500, 400, 400,
+    400 steps: pendulum 188.3 / 100 / 55.1, cartpole 351.3 / 250 / 39.0, cartpole-fa
+    363.1 / 200 / 105.0, acrobot 225.1 / 200 / 29.3, acrobot-fa 297.2 / 200 / 49.1)."""
+    return episode_steps(domain, task) / 2
+
+
 def gym_id(domain: str, task: str) -> str:
     """The gymnasium id of ``domain``'s ``task``: ``symoden_bench/<domain>-<task>-v0``."""
     _factory(domain, task)
@@ -200,7 +224,10 @@ def _gym_class():
 
 def register_gymnasium() -> tuple[str, ...]:
     """Register every (domain, task) as a gymnasium id, once (ids already registered are left as
-    they are); the registered ids, or () where gymnasium or shimmy is not installed."""
+    they are), with `episode_steps` as max_episode_steps and `reward_threshold`; the registered
+    ids, or () where gymnasium or shimmy is not installed. A time_limit given to
+    ``gymnasium.make`` other than the default needs its max_episode_steps too (time_limit / dt),
+    or gymnasium's TimeLimit ends a longer episode at the default length."""
     if importlib.util.find_spec("gymnasium") is None or importlib.util.find_spec("shimmy") is None:
         return ()
     import gymnasium
@@ -209,7 +236,9 @@ def register_gymnasium() -> tuple[str, ...]:
         env_id = gym_id(domain, task)
         if env_id not in gymnasium.registry:
             gymnasium.register(id=env_id, entry_point=f"{__name__}:make_gym",
-                               kwargs={"domain": domain, "task": task})
+                               kwargs={"domain": domain, "task": task},
+                               max_episode_steps=episode_steps(domain, task),
+                               reward_threshold=reward_threshold(domain, task))
         ids.append(env_id)
     return tuple(ids)
 
@@ -218,5 +247,6 @@ GYM_IDS = register_gymnasium()
 """The gymnasium ids registered at import (empty without gymnasium and shimmy)."""
 
 __all__ = ["ALL_TASKS", "BENCHMARKING", "ENVIRONMENT_OPTIONS", "EXTRA", "GYM_IDS", "OBS_TYPES",
-           "Physics", "UprightTask", "gym_id", "load", "make_gym", "options",
-           "register_gymnasium", "task_options", "acrobot", "cartpole", "pendulum", "success"]
+           "Physics", "UprightTask", "episode_steps", "gym_id", "load", "make_gym", "options",
+           "register_gymnasium", "reward_threshold", "task_options", "acrobot", "cartpole",
+           "pendulum", "success"]

@@ -59,3 +59,5 @@ def upright(*, u_max=None, time_limit=None, init_noise=INIT_NOISE, q0=None, v0=N
 
 
 TASKS = {"acrobot": {"swingup": swingup}, "acrobot-fa": {"upright": upright}}
+CLASSES = {"acrobot": {"swingup": SwingUp}, "acrobot-fa": {"upright": Upright}}
+"""The UprightTask class of each task, as TASKS names them."""

@@ -92,3 +92,5 @@ def upright(*, u_max=None, time_limit=None, cart_limit=CART_LIMIT, init_noise=IN
 
 
 TASKS = {"cartpole": {"swingup": swingup}, "cartpole-fa": {"upright": upright}}
+CLASSES = {"cartpole": {"swingup": SwingUp}, "cartpole-fa": {"upright": Upright}}
+"""The UprightTask class of each task, as TASKS names them."""

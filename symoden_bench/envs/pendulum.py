@@ -40,3 +40,5 @@ def swingup(*, u_max=None, time_limit=None, init_noise=INIT_NOISE, q0=None, v0=N
 
 
 TASKS = {"swingup": swingup}
+CLASSES = {"swingup": SwingUp}
+"""The UprightTask class of each task, as TASKS names them."""
