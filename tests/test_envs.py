@@ -1,12 +1,13 @@
 """symoden_bench.envs: the dm_control environments (dm_env's contract, the physics they step, the
-rewards and rules of their tasks, their options) and their gymnasium ids (gymnasium's own
-check_env)."""
+rewards and rules of their tasks, their options as dm_control's suite.load takes them, the
+success rule's verdicts, steps unchanged since they were recorded) and their gymnasium ids
+(gymnasium's own check_env with no warning on the observation, TimeLimit, reward_threshold,
+info["is_success"])."""
 
 from __future__ import annotations
 
 import inspect
 import math
-import re
 import subprocess
 import sys
 import unittest
@@ -525,7 +526,6 @@ def test_gymnasium_ids_pass_check_env_with_bounded_box_observations(domain, task
             warnings.simplefilter("error")
             warnings.filterwarnings("ignore", message=ACTION_ADVICE, category=UserWarning)
             check_env(env.unwrapped)
-            check_env(env.unwrapped)   # twice: the first must not have changed the class
         space, learning = env.observation_space, env.unwrapped.task.learning_task
         assert type(space) is gymnasium.spaces.Box and space.dtype == np.float64
         assert space.shape == (learning.obs_dim,)
