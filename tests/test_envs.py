@@ -1,11 +1,13 @@
 """symoden_bench.envs: the dm_control environments (dm_env's contract, the physics they step, the
-rewards and rules of their tasks, their options) and their gymnasium ids (gymnasium's own
-check_env)."""
+rewards and rules of their tasks, their options as dm_control's suite.load takes them, the
+success rule's verdicts, steps unchanged since they were recorded) and their gymnasium ids
+(gymnasium's own check_env with no warning on the observation, TimeLimit, reward_threshold,
+info["is_success"])."""
 
 from __future__ import annotations
 
+import inspect
 import math
-import re
 import subprocess
 import sys
 import unittest
@@ -20,6 +22,7 @@ from dm_control.suite import base
 from dm_env import specs, test_utils
 
 from symoden_bench import envs, systems
+from symoden_bench.envs import success
 
 UPRIGHT = {"pendulum": (math.pi,), "cartpole": (0.0, 0.0), "cartpole-fa": (0.0, 0.0),
            "acrobot": (math.pi, 0.0), "acrobot-fa": (math.pi, 0.0)}
@@ -54,6 +57,11 @@ def test_all_tasks_cover_every_system():
                               ("cartpole-fa", "upright"), ("acrobot", "swingup"),
                               ("acrobot-fa", "upright"))
     assert {d for d, _ in envs.ALL_TASKS} == set(systems.names())
+    # as dm_control's suite: the benchmark's tasks, the others, together every task
+    assert envs.BENCHMARKING == (("pendulum", "swingup"), ("cartpole", "swingup"),
+                                 ("acrobot", "swingup"))
+    assert envs.EXTRA == (("cartpole-fa", "upright"), ("acrobot-fa", "upright"))
+    assert sorted(envs.BENCHMARKING + envs.EXTRA) == sorted(envs.ALL_TASKS)
 
 
 # --- dm_env's contract ---------------------------------------------------------------------------
@@ -262,6 +270,80 @@ def test_cart_range_ends_the_episode(domain, task, cart_limit):
     assert _run(envs.load(domain, task, q0=(0.0, math.pi), init_noise=0.0))[-1].discount == 1.0
 
 
+def test_steps_are_the_recorded_ones():
+    """Every recorded episode (tests/env_steps.py: seeded, both APIs, to a truncation and a
+    termination) steps as recorded: x and rewards within 1e-12 (measured: bitwise equal), the
+    discounts and end flags exactly; so a change of the API changed no physics or reward."""
+    from tests import env_steps
+
+    recorded = env_steps.unpack(np.load(env_steps.PATH))
+    assert len(recorded) == sum(len(env_steps.episodes(d, t)) for d, t in envs.ALL_TASKS)
+    ends = {name: (e["terminated"][-1], e["truncated"][-1]) for name, e in recorded.items()}
+    assert (True, False) in ends.values() and (False, True) in ends.values()
+    now = env_steps.unpack(env_steps.record())
+    assert list(now) == list(recorded)
+    for name, then in recorded.items():
+        for field in ("x", "reward"):
+            np.testing.assert_allclose(now[name][field], then[field], rtol=0, atol=1e-12,
+                                       err_msg=f"{name} {field}")
+        for field in ("discount", "last", "terminated", "truncated"):
+            np.testing.assert_array_equal(now[name][field], then[field], f"{name} {field}")
+
+
+# --- load, as dm_control's suite.load -----------------------------------------------------------
+def test_load_takes_task_and_environment_kwargs_as_suite_load():
+    from dm_control import suite
+
+    ours = list(inspect.signature(envs.load).parameters)
+    theirs = list(inspect.signature(suite.load).parameters)
+    assert ours[2:5] == theirs[2:5] == ["task_kwargs", "environment_kwargs", "visualize_reward"]
+    task_kw = {"random": 3, "u_max": 5.0, "cart_limit": 2.0, "q0": (0.5, math.pi)}
+    env_kw = {"time_limit": 0.4, "flat_observation": True}
+    made = [envs.load("cartpole", "swingup", task_kwargs=task_kw, environment_kwargs=env_kw),
+            envs.load("cartpole", "swingup", **task_kw, **env_kw),           # today's form
+            envs.load("cartpole", "swingup", task_kwargs={"random": 3, "u_max": 5.0},
+                      environment_kwargs={"time_limit": 0.4}, cart_limit=2.0,
+                      q0=(0.5, math.pi), flat_observation=True)]
+    runs = []
+    for env in made:
+        assert env.action_spec().maximum.tolist() == [5.0]
+        assert env.task.cart_limit == 2.0 and env.task.n_steps == 20
+        assert env.task.q0.tolist() == [0.5, math.pi]
+        steps = _run(env, np.array([4.0]))
+        assert len(steps) == 21 and list(steps[0].observation) == ["observations"]
+        runs.append(np.array([s.observation["observations"] for s in steps]))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    np.testing.assert_array_equal(runs[0], runs[2])
+    default = envs.load("cartpole", "swingup", task_kwargs={"random": 3})
+    assert default.task.n_steps == 500 and default.action_spec().maximum.tolist() == [10.0]
+    assert not np.array_equal(_x(default.reset().observation), runs[0][0])
+    assert envs.task_options("cartpole", "swingup") == ("u_max", "cart_limit", "init_noise",
+                                                        "q0", "v0", "random")
+    assert set(envs.options("cartpole", "swingup")) == {
+        *envs.task_options("cartpole", "swingup"), *envs.ENVIRONMENT_OPTIONS}
+
+
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_visualize_reward_colours_the_moving_parts_by_the_reward(domain, task):
+    from symoden_bench.envs import _base
+
+    nu = systems.load(domain).nu
+    own = systems.load(domain).model.material("link").rgba.copy()
+    for start, near in ((UPRIGHT[domain], _base.REWARD_RGBA), (HANGING[domain], own)):
+        env = envs.load(domain, task, q0=start, init_noise=0.0, visualize_reward=True)
+        assert env.task.visualize_reward
+        env.reset()
+        reward = env.step(np.zeros(nu)).reward
+        blend = reward ** 4
+        np.testing.assert_allclose(env.physics.named.model.mat_rgba["link"],
+                                   blend * _base.REWARD_RGBA + (1 - blend) * own, atol=1e-6)
+        np.testing.assert_allclose(env.physics.named.model.mat_rgba["link"], near, atol=0.05)
+    plain = envs.load(domain, task, q0=UPRIGHT[domain], init_noise=0.0)
+    plain.reset()
+    plain.step(np.zeros(nu))
+    np.testing.assert_array_equal(plain.physics.named.model.mat_rgba["link"], own)
+
+
 # --- bad input ------------------------------------------------------------------------------
 @pytest.mark.parametrize("args,kwargs,match", [
     (("pendulm", "swingup"), {}, r"unknown domain 'pendulm'; known domains: pendulum, cartpole"),
@@ -293,10 +375,27 @@ def test_cart_range_ends_the_episode(domain, task, cart_limit):
     (("pendulum", "swingup"), {"random": "seed"}, r"random must be None, an int seed >= 0"),
     (("pendulum", "swingup"), {"random": -1}, r"random must be None, an int seed >= 0"),
     (("pendulum", "swingup"), {"random": 1.5}, r"random must be None, an int seed >= 0"),
+    (("pendulum", "swingup"), {"task_kwargs": {"time_limit": 4.0}},
+     r"^unknown task option\(s\) 'time_limit' for pendulum swingup \('time_limit': environment "
+     r"option\); known task options: u_max, init_noise, q0, v0, random$"),
+    (("pendulum", "swingup"), {"environment_kwargs": {"u_max": 2.0, "n_sub_steps": 2}},
+     r"^unknown environment option\(s\) 'n_sub_steps', 'u_max' for pendulum swingup \('u_max': "
+     r"task option\); known environment options: time_limit, flat_observation$"),
+    (("cartpole", "swingup"), {"task_kwargs": {"random": 0}, "random": 1},
+     r"^option\(s\) 'random' given twice: as a keyword and in task_kwargs"),
+    (("cartpole", "swingup"), {"environment_kwargs": {"time_limit": 2.0}, "time_limit": 2.0},
+     r"option\(s\) 'time_limit' given twice"),
+    (("cartpole", "swingup"), {"task_kwargs": [("u_max", 2.0)]},
+     r"^task_kwargs must be a dict or None, got \[\('u_max', 2.0\)\]$"),
+    (("cartpole", "swingup"), {"environment_kwargs": "time_limit=2"},
+     r"^environment_kwargs must be a dict or None"),
+    (("cartpole", "swingup"), {"task_kwargs": {"u_max": -1.0}}, r"u_max must be a finite number > 0"),
+    (("cartpole", "swingup"), {"visualize_reward": 1}, r"visualize_reward must be True or False"),
 ])
 def test_bad_names_and_options_are_refused(args, kwargs, match):
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(ValueError, match=match) as caught:
         envs.load(*args, **kwargs)
+    assert "\n" not in str(caught.value)
 
 
 def test_bad_actions_are_refused_and_limits_are_options():
@@ -321,45 +420,255 @@ def test_flat_observation_is_the_task_observation():
                                   env.task.learning_task.observe(*env.physics.state_qv()))
 
 
+# --- success, the rule of envs.success -------------------------------------------------------
+def _verdicts_by_hand(env, steps_u):
+    """(reached, held) after each step of ``env`` from reset under the actions ``steps_u``,
+    computed here from the rule's words (not envs.success.Clock), and the task's own."""
+    need = round(success.HOLD_S / env.task.learning_task.dt)
+    env.reset()
+    run, ever, broken, mine, its = 0, False, False, [], []
+    for u in steps_u:
+        ts = env.step(u)
+        q, v = env.physics.state_qv()
+        ok = (np.abs(env.task.tilts(q)).max() <= success.TILT_TOL
+              and np.abs(v).max() <= success.SPEED_TOL)
+        run = run + 1 if ok else 0
+        ever = ever or run >= need
+        broken = broken or abs(q[0]) > getattr(env.task, "cart_limit", np.inf)
+        mine.append((ever and not broken, run >= need and not broken))
+        its.append((env.task.reached, env.task.held))
+        if ts.last():
+            break
+    return mine, its
+
+
+def test_success_reached_and_held_follow_the_rule():
+    need = round(success.HOLD_S / 0.05)
+    # held up by a PD law for 30 steps, then turned by a constant torque: reached, not held
+    env = envs.load("pendulum", "swingup", q0=(math.pi + 0.05,), init_noise=0.0)
+    env.reset()
+    law = []
+    for k in range(200):
+        q, v = env.physics.state_qv()
+        u = -30.0 * (q - math.pi) - 8.0 * v if k < 30 else np.array([5.0])
+        law.append(u)
+        env.step(u)
+    mine, its = _verdicts_by_hand(env, law)
+    assert its == mine
+    first = [r for r, _ in its].index(True)
+    assert need - 1 <= first < 30 and its[29] == (True, True) and its[-1] == (True, False)
+    # held to the end
+    env = envs.load("pendulum", "swingup", q0=(math.pi + 0.05,), init_noise=0.0)
+    env.reset()
+    law = []
+    for _ in range(200):
+        q, v = env.physics.state_qv()
+        u = -30.0 * (q - math.pi) - 8.0 * v
+        law.append(u)
+        env.step(u)
+    mine, its = _verdicts_by_hand(env, law)
+    assert its == mine and its[-1] == (True, True)
+    # at rest exactly upright from the start: reached at the HOLD_S-th sample, not before
+    env = envs.load("cartpole", "swingup", q0=(0.0, 0.0), init_noise=0.0)
+    mine, its = _verdicts_by_hand(env, [np.zeros(1)] * 80)
+    assert its == mine and [r for r, _ in its].index(True) == round(success.HOLD_S / 0.02) - 1
+    # a cart upright and still on the rail, then pushed off it: fails, whatever it reached
+    env = envs.load("cartpole", "swingup", q0=(2.0, 0.0), init_noise=0.0)
+    push = [np.zeros(1)] * 60 + [np.array([10.0])] * 200
+    mine, its = _verdicts_by_hand(env, push)
+    assert its == mine
+    assert its[59] == (True, True) and its[-1] == (False, False) and len(its) < len(push)
+    fresh = envs.load("cartpole", "swingup")
+    assert (fresh.task.reached, fresh.task.held) == (False, False)      # before any step
+    fresh.reset()
+    assert (fresh.task.reached, fresh.task.held) == (False, False)
+
+
+def test_gymnasium_info_has_the_rules_verdict_on_every_step():
+    import gymnasium
+
+    env = gymnasium.make("symoden_bench/cartpole-swingup-v0", q0=(2.0, 0.0), init_noise=0.0)
+    try:
+        _, info = env.reset(seed=0)
+        assert info["is_success"] is False and info["reached"] is False
+        seen = []
+        for k in range(300):
+            _, _, terminated, truncated, info = env.step(np.zeros(1) if k < 60 else [10.0])
+            assert type(info["is_success"]) is bool and type(info["reached"]) is bool
+            task = env.unwrapped.task
+            assert (info["reached"], info["is_success"]) == (task.reached, task.held)
+            seen.append((info["reached"], info["is_success"]))
+            if terminated or truncated:
+                break
+        assert terminated and seen[59] == (True, True) and seen[-1] == (False, False)
+        _, info = env.reset(seed=1)                         # a new episode starts over
+        assert info["is_success"] is False and info["reached"] is False
+    finally:
+        env.close()
+
+
 # --- gymnasium -----------------------------------------------------------------------------
-ADVISORY = (r"recommend using a symmetric and normalized space",
-            r"observation space (minimum|maximum) value is -?infinity")
-"""check_env's advice that these physical environments decline (actions in N and N m,
-velocities unbounded); any other warning fails."""
+ACTION_ADVICE = r".*recommend using a symmetric and normalized space"
+"""check_env's advice on the action space, which these physical environments decline (actions
+in N and N m, limited at u_max): the only warning the gymnasium tests let pass."""
 
 
 @pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
-def test_gymnasium_ids_pass_check_env(domain, task):
+def test_gymnasium_ids_pass_check_env_with_bounded_box_observations(domain, task):
     import gymnasium
-    from gymnasium.utils.env_checker import check_env
+    from gymnasium.utils.env_checker import check_env, check_space_limit
 
     env_id = f"symoden_bench/{domain}-{task}-v0"
     assert env_id in envs.GYM_IDS and env_id in gymnasium.registry
     env = gymnasium.make(env_id)
     try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            warnings.filterwarnings("ignore", message=ACTION_ADVICE, category=UserWarning)
             check_env(env.unwrapped)
-        other = [str(w.message) for w in caught
-                 if not any(re.search(p, str(w.message)) for p in ADVISORY)]
-        assert not other
+        space, learning = env.observation_space, env.unwrapped.task.learning_task
+        assert type(space) is gymnasium.spaces.Box and space.dtype == np.float64
+        assert space.shape == (learning.obs_dim,)
+        assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
+        for name, lo, hi in zip(learning.obs_names, space.low, space.high):
+            bound = (1.0 if name.startswith(("cos ", "sin ")) else
+                     2 * env.unwrapped.task.cart_limit if name == "x" else
+                     float(np.finfo(np.float32).max))
+            assert (lo, hi) == (-bound, bound), name
         obs, _ = env.reset(seed=5)
-        assert env.unwrapped.task.learning_task.system == domain
-        np.testing.assert_array_equal(
-            _x(obs), env.unwrapped.task.learning_task.observe(*env.unwrapped.physics.state_qv()))
+        assert obs.dtype == np.float64 and obs in space
+        np.testing.assert_array_equal(obs, learning.observe(*env.unwrapped.physics.state_qv()))
+        obs, *_ = env.step(env.action_space.sample())
+        np.testing.assert_array_equal(obs, learning.observe(*env.unwrapped.physics.state_qv()))
         assert env.action_space.shape == env.unwrapped.action_spec().shape
-        assert env.unwrapped.metadata["render_fps"] == pytest.approx(
-            1 / env.unwrapped.task.learning_task.dt)
+        assert env.unwrapped.metadata["render_fps"] == pytest.approx(1 / learning.dt)
     finally:
         env.close()
-    flat = gymnasium.wrappers.FlattenObservation(gymnasium.make(env_id))
+    # today's Dict, on request: the same x, but unbounded (check_env warns of it)
+    old = gymnasium.make(env_id, obs_type="dict")
     try:
-        obs, _ = flat.reset(seed=6)
-        u = flat.unwrapped
-        assert flat.observation_space.shape == (u.task.learning_task.obs_dim,)
-        np.testing.assert_array_equal(obs, u.task.learning_task.observe(*u.physics.state_qv()))
+        assert list(old.observation_space) == ["position", "velocity"]
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check_space_limit(old.observation_space, "observation")
+        assert any("infinity" in str(w.message) for w in caught)
+        flat = gymnasium.wrappers.FlattenObservation(old)
+        obs, _ = flat.reset(seed=5)
+        box = gymnasium.make(env_id)
+        np.testing.assert_array_equal(obs, box.reset(seed=5)[0])
+        box.close()
     finally:
-        flat.close()
+        old.close()
+
+
+@pytest.mark.parametrize("domain,task", CARTS, ids=_ids(CARTS))
+def test_the_step_that_leaves_the_rail_is_inside_the_box(domain, task):
+    import gymnasium
+
+    env = gymnasium.make(envs.gym_id(domain, task), q0=(2.0, math.pi), v0=(4.0, 0.0),
+                         init_noise=0.0)
+    try:
+        obs, _ = env.reset(seed=0)
+        for _ in range(50):
+            obs, _, terminated, truncated, _ = env.step(np.zeros(env.action_space.shape))
+            assert obs in env.observation_space
+            if terminated or truncated:
+                break
+        assert terminated and 2.4 < obs[0] <= env.observation_space.high[0] == 4.8
+    finally:
+        env.close()
+
+
+def test_gymnasium_obs_type_is_checked():
+    with pytest.raises(ValueError, match=r"^obs_type must be one of box, dict, got 'flat'$"):
+        envs.make_gym("pendulum", "swingup", obs_type="flat")
+
+
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_gymnasium_time_limit_ends_the_episode_at_its_length(domain, task):
+    import gymnasium
+
+    env_id = envs.gym_id(domain, task)
+    n = envs.episode_steps(domain, task)
+    assert n == envs.load(domain, task).task.n_steps == {
+        "pendulum": 200, "cartpole": 500, "cartpole-fa": 400, "acrobot": 400,
+        "acrobot-fa": 400}[domain]
+    spec = gymnasium.spec(env_id)
+    assert spec.max_episode_steps == n and spec.reward_threshold == envs.reward_threshold(
+        domain, task) == n / 2
+
+    def ends(env):
+        """(steps, terminated, truncated) of a zero-action episode; no earlier flag set."""
+        env.reset(seed=0)
+        for k in range(1, n + 2):
+            _, _, terminated, truncated, _ = env.step(np.zeros(env.action_space.shape))
+            if terminated or truncated:
+                return k, terminated, truncated
+        return None
+
+    made = gymnasium.make(env_id)
+    limit = made
+    while not isinstance(limit, gymnasium.wrappers.TimeLimit):
+        limit = limit.env
+    assert limit._max_episode_steps == n
+    assert ends(made) == (n, False, True) and limit._elapsed_steps == n
+    # without gymnasium's TimeLimit the dm_control episode ends at the same step, the same way
+    assert ends(gymnasium.make(env_id, max_episode_steps=-1)) == (n, False, True)
+    # and TimeLimit alone ends a shorter one, the dm_control episode going on beneath it
+    short = gymnasium.make(env_id, max_episode_steps=7)
+    assert ends(short) == (7, False, True) and not short.unwrapped._ended
+    for e in (made, short):
+        e.close()
+
+
+def test_a_longer_time_limit_needs_its_max_episode_steps():
+    import gymnasium
+
+    def steps(env):
+        env.reset(seed=0)
+        k = 0
+        while True:
+            k += 1
+            *_, terminated, truncated, _ = env.step(np.zeros(1))
+            if terminated or truncated:
+                return k
+
+    assert steps(gymnasium.make("symoden_bench/pendulum-swingup-v0", time_limit=12.0,
+                                max_episode_steps=240)) == 240
+    # as register_gymnasium says: without it, gymnasium's TimeLimit cuts at the default 200
+    cut = gymnasium.make("symoden_bench/pendulum-swingup-v0", time_limit=12.0)
+    assert steps(cut) == 200 and cut.unwrapped.task.n_steps == 240
+
+
+@pytest.mark.parametrize("domain,task", envs.ALL_TASKS, ids=_ids(envs.ALL_TASKS))
+def test_reward_threshold_parts_the_true_model_controller_from_doing_nothing(domain, task):
+    """The true-model controller's episode (seed 0, the id's defaults) clears the id's
+    reward_threshold and ends with is_success; a zero-action episode does neither."""
+    import gymnasium
+
+    from symoden_bench.closedloop import ControlModel, EnergyShaping, SwingUpLQR, scenarios
+
+    env = gymnasium.make(envs.gym_id(domain, task))
+    u_max, cm = env.unwrapped.task.u_max, ControlModel.truth(domain)
+    if task == "swingup":
+        law = SwingUpLQR(cm, u_max=u_max)
+    else:
+        law = EnergyShaping(cm, u_max, **scenarios.get(f"{domain}-upright").law)
+    threshold = env.spec.reward_threshold
+    for policy, clears in ((law, True), (None, False)):
+        if policy is not None:
+            policy.reset(1)
+        x, _ = env.reset(seed=0)
+        total, done = 0.0, False
+        while not done:
+            u = (np.zeros(len(u_max)) if policy is None else
+                 np.clip(np.asarray(policy(x[None]), dtype=np.float64).reshape(-1),
+                         -u_max, u_max))
+            x, reward, terminated, truncated, info = env.step(u)
+            total += reward
+            done = terminated or truncated
+        assert truncated and (total >= threshold) is clears and info["is_success"] is clears
+    env.close()
 
 
 def test_gymnasium_options_and_termination():
