@@ -237,4 +237,4 @@ def test_one_scenario_class_one_rule_one_loop():
     for name in ("TILT_TOL", "SPEED_TOL", "HOLD_S"):
         assert defined[name] == ["envs/success.py"], name
     assert [f.name for f in fields(scenarios.Scenario)][:3] == ["name", "domain", "env_task"]
-    assert not (root / "control.py").exists() and not (root / "controllers").exists()
+    assert not (root / "control.py").exists() and not list(root.glob("controllers/*.py"))

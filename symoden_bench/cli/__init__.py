@@ -18,10 +18,11 @@ _COMMANDS = {
     "train": ("train one model family on one task, then evaluate it", arguments.train),
     "evaluate": ("score a trained run: RUN_DIR/metrics.json (in a store: beside the record)",
                  arguments.evaluate),
-    "control": ("energy-shaping control of a paper scenario in MuJoCo (+ plot, video)",
-                arguments.control),
+    "control": ("run a control scenario once in MuJoCo (+ plot, video)", arguments.control),
     "control-bench": ("closed-loop control benchmark of every family's model (results.json, "
                       "report)", arguments.control_bench),
+    "sac": ("train the model-free reference (Stable-Baselines3 SAC) on a swing-up scenario",
+            arguments.sac),
     "families": ("list the model families, built in and installed: tasks, what each exposes",
                  arguments.families),
     "bench": ("speed benchmarks (pytest-benchmark), printed as a readable table", arguments.bench),

@@ -254,6 +254,23 @@ def control_bench(c) -> None:
     c.set_defaults(func=commands.control_bench)
 
 
+def sac(c) -> None:
+    from symoden_bench.closedloop import scenarios
+    from symoden_bench.closedloop.sac import STEPS
+    swingups = scenarios.tagged("swingup")
+    c.description = ("Train Stable-Baselines3's SAC on a swing-up scenario's gymnasium id (its "
+                     "actuator limit, episode length and reward) into a new folder: the "
+                     "control benchmark's model-free row, scored as every other cell "
+                     "(control-bench finds it in docs/results/sac/SCENARIO).")
+    c.add_argument("--scenario", required=True, choices=swingups, metavar="NAME",
+                   help=f"one of: {', '.join(swingups)}")
+    c.add_argument("--steps", type=_count(1), default=STEPS,
+                   help=f"environment steps of training (default and most: {STEPS})")
+    c.add_argument("--seed", type=_count(0), default=0, help="seed (default: 0)")
+    c.add_argument("--out", required=True, metavar="DIR", help="a new or empty folder")
+    c.set_defaults(func=commands.sac)
+
+
 def families(f) -> None:
     f.description = ("Every model family this installation can run: the built-in ones, those "
                      "installed under the entry-point group symoden_bench.families, and any given "

@@ -156,6 +156,16 @@ def control_bench(args) -> int:
             return _interrupted(f"the finished cells are kept in {Path(args.out) / table.PARTIAL}")
 
 
+def sac(args) -> int:
+    from symoden_bench.closedloop import sac
+    out = sac.train(args.scenario, args.out, steps=args.steps, seed=args.seed)
+    ep = sac.episodes(out)
+    print(f"sac {args.scenario}: {args.steps} environment steps, {len(ep['return'])} episodes, "
+          f"last return {ep['return'][-1]:.1f}; policy {out / 'sac.zip'}, learning curve "
+          f"{out / 'learning-curve.png'}")
+    return 0
+
+
 def render(args) -> int:
     from symoden_bench import render, tasks
     from symoden_bench.train import load_run

@@ -63,9 +63,18 @@ MPC_DTYPE = torch.float32
 """The MPC rollouts' dtype, for every family (the truth too): float32 costs a learned SymODEN 0.63
 of float64's time per control step (17.5 against 27.8 s at 256 samples, 20 states)."""
 
-FAMILIES = ("truth", "naive", "geometric", "unstructured", "symoden", "hnn")
-"""The families of the default rows (``truth``: the analytic model); ``families=`` takes any
-registered family or 'module:Class'."""
+FAMILIES = ("truth", "naive", "geometric", "unstructured", "symoden", "hnn", "sac")
+"""The families of the default rows (``truth``: the analytic model; ``sac``: the model-free
+reference, `symoden_bench.closedloop.sac`); ``families=`` takes any registered family or
+'module:Class'."""
+
+SAC_MODELS = "docs/results/sac"
+"""SAC folders, one per swing-up scenario (``SAC_MODELS/<scenario>``), trained with
+`symoden_bench.closedloop.sac.train`."""
+
+MODEL_FREE = {"sac": "policy"}
+"""Model-free families and their one controller (a policy; no model for a law to use), scored on
+the scenarios tagged ``swingup``."""
 
 
 class BenchError(ValueError):
@@ -91,17 +100,33 @@ class ModelRun:
     task: str
     reference: bool
 
+    @property
+    def file(self) -> Path:
+        """The file that holds the model (or policy)."""
+        return self.path / ("sac.zip" if self.family == "sac" else "model.pt")
+
     def load(self):
+        if self.family == "sac":
+            from symoden_bench.closedloop.sac import Policy
+            return Policy(self.path)
         from symoden_bench.train import load_run
         return load_run(self.path).model
 
 
-def find_models(store=REFERENCE_STORE, runs=(), fully_actuated=FULLY_ACTUATED_MODELS) -> dict:
+def find_models(store=REFERENCE_STORE, runs=(), fully_actuated=FULLY_ACTUATED_MODELS,
+                sac=SAC_MODELS) -> dict:
     """(task, family) -> ModelRun: the finished seed-0 runs of the results store ``store`` (as
     `symoden_bench.store.read_run` reads them: a damaged or mismatched run is passed over), the
     seed-0 training run folders in ``fully_actuated`` (reference models too), then the training
-    run folders ``runs`` (not reference models; they replace the others of the same cell)."""
+    run folders ``runs`` (not reference models; they replace the others of the same cell); and
+    (scenario, "sac") -> ModelRun: the finished SAC folders in ``sac``."""
     found = {}
+    if sac is not None and Path(sac).is_dir():
+        for d in sorted(Path(sac).iterdir()):
+            cfg = (_store.read_json(d / "config.json") or {}).get("config") or {}
+            if _store.training_status(d) == "finished" and (d / "sac.zip").exists() and \
+                    "scenario" in cfg:
+                found[(cfg["scenario"], "sac")] = ModelRun(d, "sac", cfg["task"], True)
 
     def add(d: Path, cfg: dict, finished: bool, reference: bool) -> None:
         cfg = cfg.get("config") or {}
@@ -132,12 +157,16 @@ def control_model(scenario: Scenario, family: str, model=None) -> ControlModel:
     task; TaskMismatch, one line, for a model of another task)."""
     if family == "truth":
         return ControlModel.truth(scenario.domain)
+    if family in MODEL_FREE:
+        return None
     return ControlModel.learned(model, scenario.domain)
 
 
 def controller(scenario: Scenario, name: str, cm: ControlModel):
     """The controller ``name`` of ``scenario`` from ``cm``; ModelLacks (one line) before any
     step where the model lacks what it needs."""
+    if cm is None:
+        raise BenchError(f"a model-free policy is its own controller ({name!r} needs a model)")
     if name not in scenario.controllers:
         raise BenchError(f"controller {name!r} is not one of scenario {scenario.name}'s: "
                          f"{', '.join(scenario.controllers)}")
@@ -311,7 +340,7 @@ def run_cell(scenario: Scenario | str, family: str, controller_name: str, model=
     try:
         cm = control_model(s, family, model)
         try:
-            ctrl = controller(s, controller_name, cm)
+            ctrl = model if family in MODEL_FREE else controller(s, controller_name, cm)
         except (ModelLacks, TaskMismatch, BenchError):
             raise
         except (ValueError, ArithmeticError) as e:
@@ -320,7 +349,9 @@ def run_cell(scenario: Scenario | str, family: str, controller_name: str, model=
         t0 = time.perf_counter()
         ep = run_episodes(ctrl, s.domain, s.env_task, seeds=range(n), **s.options)
         wall = time.perf_counter() - t0
-        path = path_error(cm, ep, support)
+        # a policy has no model to predict with: its path error is not defined
+        path = ({"err": np.full(ep.u.shape[:2], np.nan)} if cm is None
+                else path_error(cm, ep, support))
     finally:
         torch.set_num_threads(threads)
     ok = ep.reached
@@ -337,8 +368,10 @@ def run_cell(scenario: Scenario | str, family: str, controller_name: str, model=
     extra = {"ms_per_batched_step": ep.ms_per_step, "wall_s": wall, "dt": ep.dt,
              "failures": {str(i): f for i, f in enumerate(ep.failure) if f},
              "clipped_fraction": float(ep.clipped_fraction.mean()),
-             "energy_unit": cm.unit if "energy" in cm.capabilities else None,
+             "energy_unit": cm.unit if cm is not None and "energy" in cm.capabilities else None,
              "median_path_error": _nanmedian(err)}
+    if family in MODEL_FREE:     # what it trained on, against a learned model's 6,080 transitions
+        extra["env_steps"] = model.config["steps"]
     if "inside" in path:
         inside = path["inside"]
         valid = np.isfinite(err)

@@ -24,8 +24,9 @@ import numpy as np
 from symoden_bench import models
 from symoden_bench import store as _store
 from symoden_bench.closedloop import CONTROLLERS
-from symoden_bench.closedloop.cells import (FAMILIES, FULLY_ACTUATED_MODELS, MPC_DTYPE, N_DEFAULT,
-                                            REFERENCE_STORE, ROW_KEYS, SUCCESS_RULE, TRACES,
+from symoden_bench.closedloop.cells import (FAMILIES, FULLY_ACTUATED_MODELS, MODEL_FREE,
+                                            MPC_DTYPE, N_DEFAULT, REFERENCE_STORE, ROW_KEYS,
+                                            SAC_MODELS, SUCCESS_RULE, TRACES,
                                             BenchError, Cell, TrainingSupport,
                                             find_models, load_traces, run_cell, save_traces)
 from symoden_bench.closedloop.episode import Episodes
@@ -39,11 +40,14 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
     Unknown names raise BenchError."""
     scenarios = list(scenarios or SCENARIOS)
     try:       # any registered family, or 'module:Class', beside the default rows' FAMILIES
-        families = [f if f == "truth" else models.resolve(f) for f in families or ()]
+        families = [f if f in ("truth", *MODEL_FREE) else models.resolve(f)
+                    for f in families or ()]
     except models.FamilyError as e:
         raise BenchError(str(e)) from None
-    for name, known, what in ((scenarios, SCENARIOS, "scenario"), (families, ("truth", *models.names()),
-                              "family"), (controllers or (), CONTROLLERS, "controller")):
+    for name, known, what in ((scenarios, SCENARIOS, "scenario"),
+                              (families, ("truth", *MODEL_FREE, *models.names()), "family"),
+                              (controllers or (), (*CONTROLLERS, *MODEL_FREE.values()),
+                               "controller")):
         bad = [x for x in name if x not in known]
         if bad:
             raise BenchError(f"unknown {what}(s) {', '.join(map(repr, bad))}; known: "
@@ -61,6 +65,9 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
                                 f"{', '.join(s.families)}"})
         ctrls = [c for c in (controllers or s.controllers) if c in s.controllers]
         for fam in fams:
+            if fam in MODEL_FREE:
+                _model_free(s, fam, controllers, found, todo, skipped)
+                continue
             mr = None if fam == "truth" else found.get((s.model_task, fam))
             for c in ctrls:
                 cell = {"scenario": sname, "family": fam, "controller": c}
@@ -79,6 +86,22 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
                 else:
                     todo.append((s, fam, c, mr))
     return todo, skipped
+
+
+def _model_free(s: Scenario, fam: str, controllers, found: dict, todo: list,
+                skipped: list) -> None:
+    """The cell of a model-free family on scenario ``s``: its policy, on a swing-up only."""
+    c = MODEL_FREE[fam]
+    if "swingup" not in s.tags or (controllers and c not in controllers):
+        return
+    mr = found.get((s.name, fam))
+    if mr is None:
+        skipped.append({"scenario": s.name, "family": fam, "controller": c, "why": "missing",
+                        "reason": f"no finished {fam} policy of scenario {s.name} in "
+                                  f"{SAC_MODELS} (train one: symoden-bench sac --scenario "
+                                  f"{s.name} --out {SAC_MODELS}/{s.name})"})
+    else:
+        todo.append((s, fam, c, mr))
 
 
 _loaded: dict = {}
@@ -119,7 +142,7 @@ def _digest(job) -> str:
          "mpc": _mpc_sizes().get(s.domain) if c == "mppi-lqr" else None},
         sort_keys=True).encode())
     if mr is not None:
-        f = Path(mr.path) / "model.pt"
+        f = mr.file
         st = f.stat()
         h.update(_model_digest(f, st.st_size, st.st_mtime_ns))
     return h.hexdigest()[:20]

@@ -1,0 +1,143 @@
+"""The model-free reference row: Stable-Baselines3's SAC (Haarnoja et al. 2018, "Soft
+actor-critic", ICML) trained on a swing-up scenario's gymnasium id with the scenario's options
+(its actuator limit and episode length), then scored as every other cell is, by `run_episodes`
+over the same seeded starts with the same limits, reward and success rule.
+
+    symoden-bench sac --scenario pendulum-swingup-u2 --steps 200000 --out docs/results/sac/pendulum-swingup-u2
+
+A SAC folder holds ``sac.zip`` (the policy), ``config.json`` (scenario, task, steps, seed, the
+hyperparameters and versions), ``monitor.csv`` (every training episode's return, length and
+time, Stable-Baselines3's `Monitor`), ``learning-curve.png`` and ``status.json`` ("finished"
+once the policy is saved). What it buys is counted in environment steps: `STEPS` at most,
+against the 6,080 transitions (64 initial conditions x 5 controls x 19 steps) a learned model of
+the paper's table trains on.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+STEPS = 200_000
+"""Environment steps of training at most (the issue's budget), per scenario."""
+HYPERPARAMETERS = {"policy": "MlpPolicy", "learning_rate": 3e-4, "buffer_size": 1_000_000,
+                   "learning_starts": 100, "batch_size": 256, "gamma": 0.99, "tau": 0.005,
+                   "train_freq": 1, "gradient_steps": 1}
+"""Stable-Baselines3's SAC defaults (2.x), written out so that a folder records what it ran."""
+
+
+def _env(scenario, seed: int, monitor=None):
+    import gymnasium
+
+    from symoden_bench import envs
+    from symoden_bench.closedloop.scenarios import get
+    s = get(scenario)
+    steps = envs.load(s.domain, s.env_task, **s.options).task.n_steps
+    env = gymnasium.make(envs.gym_id(s.domain, s.env_task), max_episode_steps=steps, **s.options)
+    env.reset(seed=seed)
+    if monitor is not None:
+        from stable_baselines3.common.monitor import Monitor
+        env = Monitor(env, str(monitor))
+    return s, env, steps
+
+
+def train(scenario: str, out, steps: int = STEPS, seed: int = 0, progress: bool = True) -> Path:
+    """Train SAC on ``scenario`` for ``steps`` environment steps (one torch thread) into the
+    folder ``out`` (new or empty); returns it."""
+    import torch
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from symoden_bench import provenance
+    from symoden_bench._io import write_json
+
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= STEPS:
+        raise ValueError(f"steps must be an integer in 1 ... {STEPS}, got {steps!r}")
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise ValueError(f"{out} is not empty: give a new folder for the SAC policy")
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    s, env, episode = _env(scenario, seed, monitor=out / "monitor")
+    config = {"config": {"scenario": s.name, "task": s.model_task, "model": "sac", "seed": seed,
+                         "steps": steps, "episode_steps": episode, "options": dict(s.options),
+                         "hyperparameters": HYPERPARAMETERS}}
+    write_json(out / "config.json", config)
+    write_json(out / "status.json", {"status": "running"})
+
+    class Bar(BaseCallback):
+        def _on_training_start(self):
+            from tqdm.auto import tqdm
+            self.bar = tqdm(total=steps, desc=f"sac {s.name}", unit="step", mininterval=2.0,
+                            disable=not progress)
+
+        def _on_step(self):
+            self.bar.update(1)
+            return True
+
+        def _on_training_end(self):
+            self.bar.close()
+
+    hp = {k: v for k, v in HYPERPARAMETERS.items() if k != "policy"}
+    model = SAC(HYPERPARAMETERS["policy"], env, seed=seed, device="cpu", verbose=0, **hp)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps, callback=Bar())
+    wall = time.perf_counter() - t0
+    model.save(out / "sac.zip")
+    learning_curve(out)
+    write_json(out / "provenance.json", provenance.record())
+    write_json(out / "status.json", {"status": "finished", "steps": steps, "wall_s": wall})
+    return out
+
+
+def episodes(folder) -> dict:
+    """The training episodes of a SAC folder (its monitor.csv): ``return``, ``length`` and
+    ``steps`` (the environment steps at each episode's end), numpy arrays."""
+    path = next(Path(folder).glob("*monitor.csv"))
+    rows = np.loadtxt(path, delimiter=",", skiprows=2, ndmin=2)
+    length = rows[:, 1].astype(int)
+    return {"return": rows[:, 0], "length": length, "steps": np.cumsum(length)}
+
+
+def learning_curve(folder) -> Path:
+    """``learning-curve.png``: each training episode's return against the environment steps,
+    with the id's reward_threshold."""
+    from symoden_bench._io import atomic_path
+    from symoden_bench.plots import _pyplot
+    cfg = json.loads((Path(folder) / "config.json").read_text())["config"]
+    ep = episodes(folder)
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.0, 3.2), constrained_layout=True)
+    ax.plot(ep["steps"], ep["return"], ".", ms=3, color="C0", label="training episode")
+    ax.axhline(cfg["episode_steps"] / 2, color="k", lw=0.8, ls="--", label="reward threshold")
+    ax.set(xlabel="environment steps", ylabel="return", title=f"SAC, {cfg['scenario']}")
+    ax.legend(fontsize=7)
+    path = Path(folder) / "learning-curve.png"
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    return path
+
+
+class Policy:
+    """A trained SAC policy as a controller: x (N, obs_dim) -> u (N, nu), deterministic (the
+    mean action), within the limits it was trained under."""
+
+    name = "policy"
+    needs = ()
+
+    def __init__(self, folder):
+        from stable_baselines3 import SAC
+        self.folder = Path(folder)
+        self.config = json.loads((self.folder / "config.json").read_text())["config"]
+        self.model = SAC.load(self.folder / "sac.zip", device="cpu")
+
+    def reset(self, n: int) -> None:
+        pass
+
+    def __call__(self, x):
+        u, _ = self.model.predict(np.asarray(x, dtype=np.float32), deterministic=True)
+        return np.asarray(u, dtype=np.float64)

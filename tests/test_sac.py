@@ -1,0 +1,58 @@
+"""The control benchmark's model-free row (symoden_bench.closedloop.sac): Stable-Baselines3's
+SAC trained on a swing-up scenario's gymnasium id, its folder, and its policy scored as a cell by
+the same loop, limits and rule as every model's controller."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from symoden_bench.closedloop import cells, sac, scenarios, table
+
+SHORT = dataclasses.replace(scenarios.get("pendulum-swingup-u2"), name="short-u2",
+                            options={"u_max": 2.0, "time_limit": 1.0})
+"""The pendulum's swing-up at |u| <= 2 cut to 1 s (20 steps): for the machinery."""
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setitem(scenarios.SCENARIOS, SHORT.name, SHORT)
+        root = tmp_path_factory.mktemp("sac")
+        folder = sac.train(SHORT.name, root / SHORT.name, steps=150, progress=False)
+        yield folder
+
+
+def test_a_sac_folder_records_what_it_trained_on(trained):
+    cfg = json.loads((trained / "config.json").read_text())["config"]
+    assert (cfg["scenario"], cfg["task"], cfg["steps"], cfg["episode_steps"]) == (
+        "short-u2", "pendulum-embed", 150, 20)
+    assert json.loads((trained / "status.json").read_text())["status"] == "finished"
+    ep = sac.episodes(trained)
+    # the gymnasium id ends each episode at the scenario's 20 steps: 7 whole ones in 150
+    assert list(ep["length"]) == [20] * 7 and ep["steps"][-1] == 140
+    assert ((0 <= ep["return"]) & (ep["return"] <= 20)).all()         # rewards in [0, 1]
+    assert (trained / "learning-curve.png").read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(ValueError, match="is not empty"):
+        sac.train(SHORT.name, trained, steps=10)
+    with pytest.raises(ValueError, match="steps must be an integer in 1 ... 200000"):
+        sac.train(SHORT.name, trained.parent / "more", steps=300_000)
+
+
+def test_the_policy_is_scored_as_a_cell_with_the_same_rule_and_limits(trained, monkeypatch):
+    monkeypatch.setitem(scenarios.SCENARIOS, SHORT.name, SHORT)
+    found = cells.find_models(store=None, fully_actuated=None, sac=trained.parent)
+    mr = found[SHORT.name, "sac"]
+    assert mr.file == trained / "sac.zip"
+    cell = cells.run_cell(SHORT, "sac", "policy", mr.load(), n=3)
+    assert tuple(cell.row) == cells.ROW_KEYS and cell.row["n"] == 3
+    assert cell.extra["env_steps"] == 150
+    # its actions are the policy's own, inside the limit (the loop clips none of them)
+    assert np.abs(cell.episodes.u).max() <= 2.0 and cell.extra["clipped_fraction"] == 0.0
+    assert np.isnan(cell.path["err"]).all()               # no model to predict the path with
+    # the planner offers sac on swing-ups only, and says where a missing policy would be
+    todo, skipped = table.plan([SHORT.name, "pendulum-swingup"], ["sac"], store=None)
+    assert todo == [] and [(c["scenario"], c["why"]) for c in skipped] == [
+        (SHORT.name, "missing"), ("pendulum-swingup", "refused")]
+    assert "symoden-bench sac --scenario short-u2" in skipped[0]["reason"]
