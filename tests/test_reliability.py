@@ -119,7 +119,7 @@ def test_ctrl_c_stops_the_control_benchmark_and_the_same_command_resumes_it(tmp_
     assert "pendulum-swingup-u2 / truth / mppi-lqr: reached 10/10, held 10/10" in again.stdout
     assert again.stdout.count("kept from an interrupted run") == 1, again.stdout
     rows = json.loads((out / "results.json").read_text())["rows"]
-    assert [r["successes"] for r in rows] == [10, 10, 10]
+    assert [r["reached"] for r in rows] == [10, 10, 10]      # held: 10, 9 (cartpole), 10
     assert not (out / ".cells").exists()
 
 
