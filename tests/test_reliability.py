@@ -437,10 +437,12 @@ def test_a_preset_that_is_not_utf8_is_named(tmp_path):
     (["run", "smoke", "--seeds", "100000000000000000000"], "seed must be an integer >= 0 and <="),
     (["run", "smoke", "--set", "train.device=bogus"], "device must be cpu, cuda or cuda:N"),
     (["run", "smoke", "--address", "ray://h:10001"], "--address is the address of a Ray cluster"),
-    (["control", "--scenario", "pendulum-swingup", "--u-limit", "-1"],
-     "u_limit must be a finite number > 0, got -1.0"),
-    (["control", "--scenario", "pendulum-swingup", "--u-limit", "nan"],
-     "u_limit must be a finite number > 0, got nan"),
+    (["control", "--scenario", "pendulum-swingup", "--K-d", "-1"],
+     "K_d must be a finite number >= 0, not -1.0"),
+    (["control", "--scenario", "pendulum-swingup", "--K-d", "nan"],
+     "K_d must be a finite number >= 0, not nan"),
+    (["control", "--scenario", "pendulum-swingup", "--controller", "mppi-lqr"],
+     "controller 'mppi-lqr' is not one of scenario pendulum-swingup's: energy-shaping"),
 ])
 def test_bad_options_fail_in_one_line_before_any_work(tmp_path, monkeypatch, capsys, argv,
                                                       needle):
