@@ -74,19 +74,18 @@ SWINGUP = ("swingup-lqr", "mppi-lqr")
 #   and the limit reached at 3% of the steps; 3: 6.75 s).
 _define(Scenario(
     "pendulum-swingup", "pendulum", "swingup", {"q0": (0.0016,), "time_limit": 10.0},
-    ("energy-shaping",), ("paper", "fully-actuated"), ("truth", "symoden"),
-    {"K_d": 9.0, "a": -1.0},
+    ("energy-shaping",), ("paper", "fully-actuated"), None, {"K_d": 9.0, "a": -1.0},
     "the paper's fully-actuated pendulum swing-up by energy shaping, |u| <= 10 N m, 10 s"))
 _define(Scenario(
     "cartpole-fa-upright", "cartpole-fa", "upright",
     {"q0": (1.0, 2.0), "v0": (0.0, 0.0), "time_limit": 8.0}, ("energy-shaping",),
-    ("paper", "fully-actuated"), ("truth", "symoden"),
+    ("paper", "fully-actuated"), None,
     {"K_d": 3.0, "a": -1.0, "K_p": np.diag([1.0, 0.0]), "q_target": np.zeros(2)},
     "the paper's fully-actuated cartpole from (x, phi) = (1 m, 2 rad), 8 s"))
 _define(Scenario(
     "acrobot-fa-upright", "acrobot-fa", "upright",
     {"q0": (0.05, 0.0), "v0": (0.0, 0.0), "time_limit": 20.0}, ("energy-shaping",),
-    ("paper", "fully-actuated"), ("truth", "symoden"), {"K_d": 2.0, "a": -1.0},
+    ("paper", "fully-actuated"), None, {"K_d": 2.0, "a": -1.0},
     "the paper's fully-actuated acrobot from hanging, 20 s"))
 _define(Scenario(
     "pendulum-swingup-u2", "pendulum", "swingup", {"u_max": 2.0}, SWINGUP, ("swingup",),

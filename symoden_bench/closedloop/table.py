@@ -92,7 +92,11 @@ def _model_free(s: Scenario, fam: str, controllers, found: dict, todo: list,
                 skipped: list) -> None:
     """The cell of a model-free family on scenario ``s``: its policy, on a swing-up only."""
     c = MODEL_FREE[fam]
-    if "swingup" not in s.tags or (controllers and c not in controllers):
+    if controllers and c not in controllers:
+        return
+    if "swingup" not in s.tags:
+        skipped.append({"scenario": s.name, "family": fam, "controller": c, "why": "refused",
+                        "reason": f"a {fam} policy is trained on the swing-up scenarios only"})
         return
     mr = found.get((s.name, fam))
     if mr is None:
