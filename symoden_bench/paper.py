@@ -42,6 +42,20 @@ def widths(family: str, paper_task: int) -> dict:
     table = WIDTHS[family] if family in WIDTHS else OUR_WIDTHS[family]
     return {net: by_task[row] for net, by_task in table.items()}
 
+
+# The optimiser's settings: the paper gives none; these are its public code's (docs/paper.md,
+# "Training"), the defaults of `symoden_bench.runspec.TrainConfig`
+
+def learning_rate(paper_task: int) -> float:
+    """Adam's learning rate on ``paper_task``: 1e-3 on tasks 1 and 2, 1e-4 on the others."""
+    return 1e-3 if paper_task in (1, 2) else 1e-4
+
+
+def weight_decay(system: str) -> float:
+    """Adam's weight decay on ``system``: 5e-5 on the acrobots, 1e-4 on the others."""
+    return 5e-5 if system.startswith("acrobot") else 1e-4
+
+
 # TABLE[paper task][family][split] = (mean, std); geometric has no task 1 entry
 TABLE = {
     1: {"naive": {"train": (30.82, 43.45), "test": (40.99, 56.28), "prediction": (37.87, 117.02)},

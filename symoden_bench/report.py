@@ -31,6 +31,7 @@ from symoden_bench import paper, plots, tasks
 from symoden_bench import store as store_
 from symoden_bench._io import atomic_path, write_json
 from symoden_bench.data import SPLITS
+from symoden_bench.runspec import parse_run_id
 
 _FAMILY_ORDER = ("naive", "geometric", "unstructured", "symoden", "hnn")
 
@@ -81,10 +82,11 @@ def collect(store) -> list[dict]:
 
 def _missing(run_id: str) -> dict:
     """The record of a run a sweep listed that has no folder, from its id
-    (``task.family.nN.tauT.sS.hash``)."""
-    task, family, n, tau, seed, _ = run_id.split(".")
-    return {"id": run_id, "task": task, "family": family, "external": False,
-            "n_train": int(n[1:]), "tau": int(tau[3:]), "seed": int(seed[1:]), "epochs": None,
+    (`symoden_bench.runspec.parse_run_id`)."""
+    named = parse_run_id(run_id)
+    return {"id": run_id, "task": named["task"], "family": named["model"], "external": False,
+            "n_train": named["n_train"], "tau": named["tau"], "seed": named["seed"],
+            "epochs": None,
             "status": "missing", "reason": "listed by a sweep, no folder", "wall_s": None,
             "peak_rss_MiB": None, "train_wall_s": None, "updates": None, "n_params": None,
             "device": None, "threads": None}

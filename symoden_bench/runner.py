@@ -32,7 +32,8 @@ from symoden_bench.provenance import cores
 from symoden_bench.store import (TERMINAL, StoreError, add_sweep, control_json, json_problem,
                                  open_store, refuse_mixing, run_problem, run_state, set_aside,
                                  write_result, write_status)
-from symoden_bench.sweep import Preset, RunSpec
+from symoden_bench.runspec import RunSpec
+from symoden_bench.sweep import Preset
 
 
 def execute(spec: dict, run_dir: str, threads: int) -> dict:

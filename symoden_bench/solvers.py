@@ -53,6 +53,10 @@ def euler_step(func: Func, t, h, y):
 
 FIXED_STEP = {"rk4": rk4_step, "rk38": rk38_step, "midpoint": midpoint_step, "euler": euler_step}
 
+ADAPTIVE = ("dopri5", "bosh3", "adaptive_heun", "dopri8")
+"""torchdiffeq's adaptive methods a training run may name (`TrainConfig.solver`, beside
+`FIXED_STEP`)."""
+
 
 def odeint(func: Func, y0: torch.Tensor, t: torch.Tensor, *, method: str = "rk4",
            options: dict | None = None, **kwargs) -> torch.Tensor:

@@ -40,8 +40,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from symoden_bench._io import inside, write_json
+from symoden_bench.runspec import external_id, run_id_of
 
-if TYPE_CHECKING:                     # sweep imports train, which writes through this module
+if TYPE_CHECKING:                     # sweep imports train and torch; a store needs neither
     from symoden_bench.sweep import Preset
 
 FORMAT = 1
@@ -229,15 +230,6 @@ def set_aside(out, run_dir, reason: str) -> Path:
     return where
 
 
-def run_id_of(spec) -> str | None:
-    """The id a run folder's ``spec.json`` content hashes to, or None if it is not a run spec."""
-    from symoden_bench.sweep import RunSpec
-    try:
-        return RunSpec.from_dict(spec).id
-    except (TypeError, KeyError, AttributeError):
-        return None
-
-
 # --- the store as a whole ---------------------------------------------------------------------
 
 def open_store(out, create: bool = True) -> Path:
@@ -370,12 +362,6 @@ def read_run(run_dir) -> RunRecord:
     return RunRecord(path=d, spec=spec, result=result, config=read_json(d / "config.json") or {},
                      provenance=read_json(d / "provenance.json") or {}, metrics=metrics,
                      status=status, reason=reason)
-
-
-def external_id(task: str, name: str, n_train: int, data_seed: int = 0) -> str:
-    """The run id of an external model's entry: one per task, name, training size and data
-    seed."""
-    return f"{task}.{name}.n{n_train}.d{data_seed}.external"
 
 
 def external_entry(out, *, name: str, task: str, n_train: int, data_seed: int,

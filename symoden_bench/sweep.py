@@ -32,9 +32,7 @@ Every key and type is checked on load; an error names the file and the key.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import itertools
-import json
 import math
 import sys
 from dataclasses import dataclass, field
@@ -46,7 +44,7 @@ except ModuleNotFoundError:           # Python 3.10
     import tomli as tomllib
 
 from symoden_bench import models, tasks
-from symoden_bench.train import TrainConfig
+from symoden_bench.runspec import RunSpec, TrainConfig
 
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
 
@@ -86,7 +84,7 @@ class Preset:
     control: bool = False
     control_video: bool = True
 
-    def runs(self) -> list["RunSpec"]:
+    def runs(self) -> list[RunSpec]:
         """Every run of the sweep, in a stable order. A family that fits derivatives (HNN) has no
         time horizon: it runs once per (task, n_train, seed), at the first tau."""
         out, seen = [], set()
@@ -107,35 +105,6 @@ class Preset:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
-
-
-@dataclass
-class RunSpec:
-    """One run of a sweep: a training config and whether to evaluate it."""
-
-    config: TrainConfig
-    evaluate: bool = True
-
-    @property
-    def id(self) -> str:
-        """Readable and unique: task, family, size, horizon, seed, and a hash of everything else
-        that defines the run (so a changed setting never reuses an old result). Settings at
-        their defaults are left out of the hash, so that a setting added in a later version
-        leaves the ids of earlier runs as they were."""
-        c = self.config
-        defaults = dataclasses.asdict(TrainConfig())
-        changed = {k: v for k, v in dataclasses.asdict(c).items()
-                   if k in ("task", "model") or v != defaults.get(k)}
-        blob = json.dumps({"config": changed, "evaluate": self.evaluate}, sort_keys=True)
-        digest = hashlib.sha256(blob.encode()).hexdigest()[:8]
-        return f"{c.task}.{c.model}.n{c.n_train}.tau{c.tau}.s{c.seed}.{digest}"
-
-    def to_dict(self) -> dict:
-        return {"config": dataclasses.asdict(self.config), "evaluate": self.evaluate}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "RunSpec":
-        return cls(TrainConfig(**d["config"]), evaluate=d["evaluate"])
 
 
 def _check_type(where: str, key: str, value, expected) -> None:

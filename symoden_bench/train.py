@@ -15,7 +15,6 @@ budget; every run records it.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 import os
@@ -23,7 +22,7 @@ import platform
 import sys
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,16 +30,17 @@ import torch
 
 from symoden_bench import data, models, tasks
 from symoden_bench.models.layers import set_compute_dtype
-from symoden_bench.solvers import FIXED_STEP, odeint
+from symoden_bench.runspec import TrainConfig
+from symoden_bench.solvers import odeint
 from symoden_bench._io import atomic_path, write_json
 from symoden_bench.store import (MARKER, is_run_file, is_run_folder, mark_run_folder,
                                  training_status, write_status)
 
 # the weights' dtype; "bfloat16" is mixed precision: float32 weights, activations, optimizer and
 # loss, the hidden layers' matrix products in bfloat16
-# (`symoden_bench.models.layers.MLP.compute_dtype`; AMX units run them ~6x faster than float32)
+# (`symoden_bench.models.layers.MLP.compute_dtype`; AMX units run them ~6x faster than float32);
+# one for each of `symoden_bench.runspec.DTYPES`
 _DTYPES = {"float32": torch.float32, "float64": torch.float64, "bfloat16": torch.float32}
-SCHEDULES = ("constant", "cosine")
 
 
 def slow_bfloat16(device: str = "cpu") -> str | None:
@@ -55,144 +55,6 @@ def slow_bfloat16(device: str = "cpu") -> str | None:
         return None
     return (f"this CPU ({capability}) has no bfloat16 hardware path: mixed precision runs about "
             f"12x slower per update than float32 here (measured on an AVX2-only AMD EPYC)")
-
-
-@dataclass
-class TrainConfig:
-    """Everything that defines a training run (saved as ``config.json`` with it).
-
-    lr, weight_decay: None takes the paper's per-task value (lr 1e-3 on tasks 1, 2 and 1e-4 on
-    3-6; weight decay 1e-4, 5e-5 on the acrobots). batch: ``"group"``, ``"full"`` or a size.
-    schedule: ``"constant"`` (the paper's) or ``"cosine"`` (lr decays to lr / 100 over the run,
-    by update). dtype: ``"float32"``, ``"float64"``, or ``"bfloat16"``: mixed precision (the
-    hidden layers' matrix products in bfloat16, all else float32; evaluation is float32).
-    compile: train through ``torch.compile`` of the vector field (fuses its elementwise work; a
-    one-off compilation of ~15-30 s on a CPU, which needs a C++ compiler). arch: overrides of the
-    family's preset widths, e.g. ``{"V": [64, 64]}``.
-    """
-
-    task: str = "pendulum-embed"
-    model: str = "symoden"
-    n_train: int = 64
-    data_seed: int = 0
-    seed: int = 0
-    tau: int = 3
-    epochs: int = 1000
-    batch: str | int = "group"
-    schedule: str = "constant"
-    lr: float | None = None
-    weight_decay: float | None = None
-    solver: str = "rk4"
-    dtype: str = "float32"
-    device: str = "cpu"
-    compile: bool = False
-    arch: dict = field(default_factory=dict)
-
-    def resolved(self) -> "TrainConfig":
-        """A copy with the per-task defaults filled in, checked: raises ValueError (or KeyError
-        for unknown names) before any work starts."""
-        task = tasks.get(self.task)
-        family = models.resolve(self.model)                # a name, or 'module:Class'
-        cls = models.get(family)
-        _check_arch(family, cls, self.arch)
-        _check_model(family, task.name, json.dumps(self.arch, sort_keys=True, default=str))
-        c = dataclasses.replace(self, task=task.name, model=family)
-        if c.lr is None:
-            c.lr = 1e-3 if task.paper_task in (1, 2) else 1e-4
-        if c.weight_decay is None:
-            c.weight_decay = 5e-5 if task.system.startswith("acrobot") else 1e-4
-        problems = []
-        for name, least, most in (("n_train", 1, data.MAX_N_TRAIN), ("epochs", 1, 10**9),
-                                  ("tau", 1, 10**6), ("data_seed", 0, data.MAX_SEED),
-                                  ("seed", 0, data.MAX_SEED)):
-            v = getattr(c, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not least <= v <= most:
-                problems.append(f"{name} must be an integer >= {least} and <= {most}, got {v!r}")
-        if cls.fits == "trajectory" and isinstance(c.tau, int) and c.tau >= task.points:
-            problems.append(f"tau = {c.tau} needs trajectories longer than the task's "
-                            f"{task.points} points (tau <= {task.points - 1})")
-        if not (isinstance(c.lr, (int, float)) and 0 < c.lr < 1):
-            problems.append(f"lr must be in (0, 1), got {c.lr!r}")
-        if not (isinstance(c.weight_decay, (int, float)) and 0 <= c.weight_decay < 1):
-            problems.append(f"weight_decay must be in [0, 1), got {c.weight_decay!r}")
-        if c.batch not in ("group", "full") and not (isinstance(c.batch, int) and c.batch >= 1):
-            problems.append(f"batch must be 'group', 'full' or a positive size, got {c.batch!r}")
-        if c.schedule not in SCHEDULES:
-            problems.append(f"schedule must be one of {', '.join(SCHEDULES)}, got {c.schedule!r}")
-        if c.dtype not in _DTYPES:
-            problems.append(f"dtype must be one of {', '.join(_DTYPES)}, got {c.dtype!r}")
-        if c.solver not in FIXED_STEP and c.solver not in ("dopri5", "bosh3", "adaptive_heun",
-                                                           "dopri8"):
-            problems.append(f"solver must be one of {', '.join([*FIXED_STEP, 'dopri5'])}, "
-                            f"got {c.solver!r}")
-        if not isinstance(c.compile, bool):
-            problems.append(f"compile must be true or false, got {c.compile!r}")
-        elif c.compile and c.device == "cpu" and not _cpp_compiler():
-            problems.append("compile = true needs a C++ compiler for torch.compile on a CPU "
-                            "(none found: install one, e.g. apt-get install -y g++, or set CXX)")
-        try:
-            kind = torch.device(c.device).type if isinstance(c.device, str) else None
-        except (RuntimeError, TypeError):
-            kind = None
-        if kind not in ("cpu", "cuda"):
-            problems.append(f"device must be cpu, cuda or cuda:N, got {c.device!r}")
-        elif kind == "cuda" and not torch.cuda.is_available():
-            problems.append(f"device {c.device!r} asked for, but CUDA is not available")
-        if problems:
-            raise ValueError("bad training config: " + "; ".join(problems))
-        return c
-
-    def updates_per_epoch(self) -> int:
-        task = tasks.get(self.task)
-        n_windows = self._n_windows(task)
-        if self.batch == "group":
-            return 1 if models.get(self.model).fits == "derivative" else len(task.controls)
-        if self.batch == "full":
-            return 1
-        return math.ceil(n_windows / int(self.batch))
-
-    def _n_windows(self, task) -> int:
-        if models.get(self.model).fits == "derivative":
-            return self.n_train * (task.points - 2)
-        return len(task.controls) * self.n_train * (task.points - self.tau)
-
-    @property
-    def updates(self) -> int:
-        """The optimisation budget: Adam updates in the whole run."""
-        return self.epochs * self.updates_per_epoch()
-
-
-MAX_WIDTH = 65536
-
-
-def _check_arch(family: str, cls, arch) -> None:
-    """``arch``, checked against the widths family ``cls`` takes: lists of widths in
-    1..`MAX_WIDTH`, and ``eps`` (the M^-1 floor) a finite number > 0; raises ValueError."""
-    import inspect
-    if not isinstance(arch, dict):
-        raise ValueError(f"arch must be a table of widths, got {arch!r}")
-    known = [n for n in inspect.signature(cls.__init__).parameters
-             if n not in ("self", "geometry") and not n.endswith("_fn")]
-    for key, value in arch.items():
-        if key not in known:
-            raise ValueError(f"arch.{family}: unknown key {key!r}; {family} takes "
-                             f"{', '.join(known)}")
-        if key == "eps":
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
-                    not (math.isfinite(value) and value > 0):
-                raise ValueError(f"arch.{family}.eps must be a finite number > 0, got {value!r}")
-        elif isinstance(value, (str, bytes)) or not hasattr(value, "__iter__") or not all(
-                isinstance(w, int) and not isinstance(w, bool) and 1 <= w <= MAX_WIDTH
-                for w in value):
-            raise ValueError(f"arch.{family}.{key} must be a list of widths in 1..{MAX_WIDTH}, "
-                             f"got {value!r}")
-
-
-def _cpp_compiler() -> str | None:
-    """The C++ compiler torch.compile's CPU backend would call, if one is installed."""
-    import shutil
-    names = [os.environ["CXX"]] if os.environ.get("CXX") else ["g++", "clang++", "c++"]
-    return next(filter(None, map(shutil.which, names)), None)
 
 
 def claim_run_folder(out, c, *, resume: bool, force: bool) -> str | None:
@@ -542,14 +404,6 @@ def load_run(path) -> Run:
     config = TrainConfig(**meta["config"])
     _check_model_task(path, model, config.task)
     return Run(path=path, config=config, model=model, history=history, status=status)
-
-
-@functools.lru_cache(maxsize=256)
-def _check_model(family: str, task: str, arch: str) -> None:
-    """An unsupported task or a bad arch fails now, once per (family, task, arch) of a grid:
-    `symoden_bench.models.check`, on the meta device (building every run's weights made a
-    preset's validation cost about 1 s per run)."""
-    models.check(family, task, **json.loads(arch))
 
 
 def _check_model_task(path, model, task_name: str) -> None:

@@ -307,8 +307,8 @@ def test_a_gymnasium_step_after_the_end_needs_a_reset():
 # --- 17. a preset is checked once per model, and a huge grid refused before any work -------------
 
 def test_a_preset_builds_each_model_once_on_the_meta_device(monkeypatch):
-    from symoden_bench import train as train_module
-    train_module._check_model.cache_clear()
+    from symoden_bench import runspec
+    runspec._check_model.cache_clear()
     built = []
     real = models.build
 

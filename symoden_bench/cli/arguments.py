@@ -144,7 +144,7 @@ def data(d) -> None:
 
 
 def train(t) -> None:
-    from symoden_bench.train import SCHEDULES, TrainConfig
+    from symoden_bench.runspec import SCHEDULES, TrainConfig
 
     c = TrainConfig()
     t.description = (f"Train a model family on a task's training windows (the paper's settings "
