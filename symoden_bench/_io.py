@@ -1,5 +1,6 @@
 """Atomic file writes: everything is written to a temporary file beside its target and renamed
-into place, so a reader never sees a partial file."""
+into place, so a reader never sees a partial file; reading JSON back; checks of user-given names
+and paths."""
 
 from __future__ import annotations
 
@@ -44,6 +45,14 @@ def write_json(path, obj) -> None:
     """Write ``obj`` as JSON (indented by one) to ``path``, atomically."""
     with atomic_path(path) as tmp, open(tmp, "w") as f:
         json.dump(obj, f, indent=1)
+
+
+def read_json(path):
+    """The parsed JSON file ``path``, or None where it is missing or not valid JSON."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
 
 
 _NAME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_+-")

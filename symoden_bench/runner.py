@@ -29,9 +29,10 @@ from pathlib import Path
 
 from symoden_bench._io import write_json
 from symoden_bench.provenance import cores
+from symoden_bench.runfolder import RESUME_FILES, write_status
 from symoden_bench.store import (TERMINAL, StoreError, add_sweep, control_json, json_problem,
                                  open_store, refuse_mixing, run_problem, run_state, set_aside,
-                                 write_result, write_status)
+                                 write_result)
 from symoden_bench.runspec import RunSpec
 from symoden_bench.sweep import Preset
 
@@ -60,7 +61,7 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
                          f"checked against its own config instead")
     if run_dir.exists():             # a half-finished run: resumed from its checkpoint, if any
         for p in run_dir.iterdir():
-            if not (keep and p.name in ("checkpoint.pt", "history.json")):
+            if not (keep and p.name in RESUME_FILES):
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json(run_dir / "spec.json", spec)

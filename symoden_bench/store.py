@@ -39,7 +39,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from symoden_bench._io import inside, write_json
+from symoden_bench._io import inside, read_json, write_json
+# a run folder's own names (`symoden_bench.runfolder`), also read here as before they moved
+from symoden_bench.runfolder import (  # noqa: F401
+    MARKER, RUN_FILES, is_run_file, is_run_folder, mark_run_folder, training_status, write_status)
 from symoden_bench.runspec import external_id, run_id_of
 
 if TYPE_CHECKING:                     # sweep imports train and torch; a store needs neither
@@ -51,79 +54,18 @@ FORMAT = 1
 TERMINAL = ("finished", "diverged")
 """The statuses of a done run: kept, never redone."""
 
-RUN_FILES = ("config.json", "history.json", "status.json", "model.pt", "checkpoint.pt",
-             "checkpoint-damaged.pt", "metrics.json", "evaluation.png")
-"""The files `symoden_bench.train` and its evaluation write into a run folder; with
-`is_run_file`, the control results (``control-*.json``, ``control-*.png``, ``*.mp4``) too."""
-
 
 class StoreError(ValueError):
     """A results folder this version cannot use (another format, another preset, not a store)."""
 
 
-# --- files of one run folder ------------------------------------------------------------------
-
-def read_json(path: Path):
-    """The parsed JSON file ``path``, or None where it is missing or not valid JSON."""
-    try:
-        return json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-
-
-MARKER = ".symoden-run"
-"""The file that makes a folder a run folder: written by `symoden_bench.train` before any file of
-the run, and by nothing else; a folder without it is never emptied."""
-
-
-def mark_run_folder(run_dir) -> None:
-    """Create ``run_dir`` if need be and mark it as a run folder (`MARKER`)."""
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if not (run_dir / MARKER).exists():
-        (run_dir / MARKER).write_text("a run folder of symoden-bench: its run files may be "
-                                      "replaced by symoden-bench train --force\n")
-
-
-def is_run_folder(run_dir) -> bool:
-    """Whether symoden-bench wrote ``run_dir``: it has the `MARKER`, or (a run folder of the
-    versions before the marker) a ``config.json`` or ``spec.json`` with a ``result.json`` or
-    ``status.json``."""
-    d = Path(run_dir)
-    if (d / MARKER).is_file():
-        return True
-    return any((d / a).is_file() for a in ("config.json", "spec.json")) and \
-        any((d / b).is_file() for b in ("result.json", "status.json"))
-
+# --- one run of the store ---------------------------------------------------------------------
 
 def store_of_run(run_dir) -> Path | None:
     """The results store whose run ``run_dir`` is (``STORE/runs/ID``), or None."""
     d = Path(run_dir).resolve()
     return d.parent.parent if d.parent.name == "runs" and (
         d.parent.parent / "store.json").is_file() else None
-
-
-def is_run_file(name: str) -> bool:
-    """Whether a file of this name in a run folder belongs to the run (see `RUN_FILES`; hidden
-    ``.NAME-*`` files are the temporaries of atomic writes cut short)."""
-    if name.startswith("."):
-        return name == MARKER or name.endswith((".json", ".pt", ".png", ".mp4", ".gif"))
-    if name.startswith(("metrics-", "evaluation-")):      # `evaluate` beside the record
-        return name.endswith((".json", ".png"))
-    return name in RUN_FILES or name.endswith(".mp4") or (
-        name.startswith("control-") and name.endswith((".json", ".png")))
-
-
-def write_status(run_dir, status: str, **info) -> None:
-    """Write training's state of the run in ``run_dir`` (``status.json``): ``running``,
-    ``finished`` or ``diverged``, with ``info`` (epoch, losses, reason)."""
-    write_json(Path(run_dir) / "status.json", {"status": status, **info})
-
-
-def training_status(run_dir) -> str | None:
-    """The status in the run folder's ``status.json``, or None where it has none readable."""
-    state = read_json(Path(run_dir) / "status.json")
-    return state.get("status") if isinstance(state, dict) else None
 
 
 def file_sha256(path) -> str:

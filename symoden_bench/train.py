@@ -19,7 +19,6 @@ import json
 import math
 import os
 import platform
-import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -30,11 +29,11 @@ import torch
 
 from symoden_bench import data, models, tasks
 from symoden_bench.models.layers import set_compute_dtype
+from symoden_bench.runfolder import claim_run_folder  # noqa: F401  (read here before it moved)
+from symoden_bench.runfolder import mark_run_folder, write_status
 from symoden_bench.runspec import TrainConfig
 from symoden_bench.solvers import odeint
 from symoden_bench._io import atomic_path, write_json
-from symoden_bench.store import (MARKER, is_run_file, is_run_folder, mark_run_folder,
-                                 training_status, write_status)
 
 # the weights' dtype; "bfloat16" is mixed precision: float32 weights, activations, optimizer and
 # loss, the hidden layers' matrix products in bfloat16
@@ -55,54 +54,6 @@ def slow_bfloat16(device: str = "cpu") -> str | None:
         return None
     return (f"this CPU ({capability}) has no bfloat16 hardware path: mixed precision runs about "
             f"12x slower per update than float32 here (measured on an AVX2-only AMD EPYC)")
-
-
-def claim_run_folder(out, c, *, resume: bool, force: bool) -> str | None:
-    """Make ``out`` ready for a run of config ``c``, so that no folder ever holds files of two
-    runs: a new or empty folder is used as it is; a run of another config, or a finished run of
-    this one, is replaced only with ``force`` (its files removed first); a folder that is not a
-    run folder is refused. With ``resume``, an unfinished run of this config keeps its checkpoint;
-    a finished one is left as it is, and the line saying so is returned."""
-    out = Path(out)
-    if not out.exists() or not any(out.iterdir()):
-        return None
-    if not is_run_folder(out):
-        raise ValueError(f"{out} exists and is not a run folder (symoden-bench did not write "
-                         f"it: no {MARKER}); choose a new or empty folder")
-    try:
-        meta = json.loads((out / "config.json").read_text())
-        stored = {**dataclasses.asdict(TrainConfig()), **meta["config"]}
-    except FileNotFoundError:
-        stored = None                        # a marked folder without a config: a torn start
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        if not force:
-            raise ValueError(f"{out}/config.json is damaged ({type(e).__name__}: {e}); pass "
-                             f"--force to replace the run in {out}") from None
-        stored = None
-    ours = dataclasses.asdict(c)
-    done = training_status(out) == "finished" and (out / "model.pt").exists()
-    if stored is not None and stored != ours:
-        if not force:
-            differ = sorted(k for k in ours if stored.get(k) != ours[k])
-            raise ValueError(f"{out} holds a run of another config (it differs in "
-                             f"{', '.join(differ)}); choose another --out, or pass --force to "
-                             f"replace it")
-    elif stored is not None and done:
-        if resume and not force:
-            return (f"{out}: this run already finished ({stored['epochs']} epochs); nothing to "
-                    f"resume (see 'symoden-bench evaluate {out}', or --force to train it again)")
-        if not force:
-            raise ValueError(f"{out} already holds a finished run of this config; pass --force "
-                             f"to train it again, or --resume to keep it")
-    keep = resume and stored == ours and not done
-    if stored == ours and not keep and (out / "checkpoint.pt").exists():
-        print(f"note: the unfinished run in {out} starts afresh (--resume continues it from its "
-              f"checkpoint)", file=sys.stderr)
-    for p in out.iterdir():
-        if p.is_file() and is_run_file(p.name) and p.name != MARKER and \
-                not (keep and p.name in ("checkpoint.pt", "history.json")):
-            p.unlink()
-    return None
 
 
 class Diverged(RuntimeError):

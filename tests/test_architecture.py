@@ -124,18 +124,18 @@ def test_the_packages_have_no_import_circle():
 
 
 def test_a_store_is_read_without_torch(tmp_path):
-    """Importing the store and the run specification, and reading a run's record (its id checked
-    against its spec.json), load neither torch nor MuJoCo."""
+    """Importing the store, the run specification and the run folder, and reading a run's record
+    (its id checked against its spec.json), load neither torch nor MuJoCo."""
     code = f"""
 import sys
 from pathlib import Path
-from symoden_bench import runspec, store
+from symoden_bench import runfolder, runspec, store
 spec = runspec.RunSpec(runspec.TrainConfig(epochs=3))
 run = store.open_store(Path({str(tmp_path)!r})) / "runs" / spec.id
 run.mkdir()
 store.write_json(run / "spec.json", spec.to_dict())
 store.write_result(run, {{"id": spec.id, "status": "finished"}})
-assert store.read_run(run).status == "finished"
+assert store.read_run(run).status == "finished" and runfolder.is_run_folder(run)
 print(sorted(m for m in ("torch", "mujoco") if m in sys.modules))
 """
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)

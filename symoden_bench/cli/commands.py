@@ -47,7 +47,8 @@ def _evaluate_run(path, solver, beside=False) -> int:
 def train(args) -> int:
     import dataclasses
 
-    from symoden_bench.train import Diverged, TrainConfig, claim_run_folder, train
+    from symoden_bench.runfolder import claim_run_folder
+    from symoden_bench.train import Diverged, TrainConfig, train
 
     fields = {f.name for f in dataclasses.fields(TrainConfig)} & set(vars(args))
     config = TrainConfig(**{k: getattr(args, k) for k in fields},
