@@ -173,7 +173,7 @@ def _families(where: str, value):
 def _train_settings(source: str, train: dict) -> dict:
     """A preset's [train], with mixed precision replaced by float32 where the hardware has no
     bfloat16 path (one warning; the runs' ids then say float32, as they train)."""
-    from symoden_bench.train import slow_bfloat16
+    from symoden_bench.models.layers import slow_bfloat16
     train = dict(train)
     if train.get("dtype") == "bfloat16" and (why := slow_bfloat16(train.get("device", "cpu"))):
         print(f"warning: {source}: train.dtype = \"bfloat16\" falls back to float32: {why}",

@@ -29,6 +29,7 @@ import torch
 
 from symoden_bench import data, models, tasks
 from symoden_bench.models.layers import set_compute_dtype
+from symoden_bench.models.layers import slow_bfloat16  # noqa: F401  (read here before it moved)
 from symoden_bench.runfolder import claim_run_folder  # noqa: F401  (read here before it moved)
 from symoden_bench.runfolder import mark_run_folder, write_status
 from symoden_bench.runspec import TrainConfig
@@ -40,20 +41,6 @@ from symoden_bench._io import atomic_path, write_json
 # (`symoden_bench.models.layers.MLP.compute_dtype`; AMX units run them ~6x faster than float32);
 # one for each of `symoden_bench.runspec.DTYPES`
 _DTYPES = {"float32": torch.float32, "float64": torch.float64, "bfloat16": torch.float32}
-
-
-def slow_bfloat16(device: str = "cpu") -> str | None:
-    """Why mixed precision (bfloat16) would be slow on ``device``, or None where the hardware has
-    a bfloat16 path (a GPU; a CPU whose oneDNN runs bfloat16 natively, AVX-512 or AMX). On an
-    AVX2-only CPU oneDNN has none: a cartpole update took about 12x float32's time on an AMD EPYC
-    (docs/speed.md)."""
-    if not str(device).startswith("cpu"):
-        return None
-    capability = torch.backends.cpu.get_cpu_capability()
-    if torch.ops.mkldnn._is_mkldnn_bf16_supported() and capability.startswith("AVX512"):
-        return None
-    return (f"this CPU ({capability}) has no bfloat16 hardware path: mixed precision runs about "
-            f"12x slower per update than float32 here (measured on an AVX2-only AMD EPYC)")
 
 
 class Diverged(RuntimeError):

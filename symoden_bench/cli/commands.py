@@ -58,7 +58,7 @@ def train(args) -> int:
     except KeyError as e:
         print(f"error: {e.args[0]}", file=sys.stderr)
         return 2
-    from symoden_bench.train import slow_bfloat16
+    from symoden_bench.models.layers import slow_bfloat16
     if c.dtype == "bfloat16" and (why := slow_bfloat16(c.device)):
         print(f"warning: --precision bfloat16: {why}; --precision float32 avoids it",
               file=sys.stderr)

@@ -1,5 +1,6 @@
-"""Network blocks shared by every model family: tanh MLPs and a positive-definite matrix net.
-Imports neither the SymODEN models nor ``baselines`` (both import this).
+"""Network blocks shared by every model family: tanh MLPs and a positive-definite matrix net,
+and their mixed precision (`set_compute_dtype`; `slow_bfloat16`, where the hardware makes it
+slow). Imports neither the SymODEN models nor ``baselines`` (both import this).
 
 Both blocks can `linearize`: return their value at y with closed-form input derivatives (a
 forward tangent and a vector-Jacobian product). A vector field that needs dH/dy or d/dt(M^-1) then
@@ -335,6 +336,20 @@ def set_compute_dtype(module: nn.Module, dtype: torch.dtype | None) -> None:
     for m in module.modules():
         if isinstance(m, MLP):
             m.compute_dtype = dtype
+
+
+def slow_bfloat16(device: str = "cpu") -> str | None:
+    """Why mixed precision (bfloat16) would be slow on ``device``, or None where the hardware has
+    a bfloat16 path (a GPU; a CPU whose oneDNN runs bfloat16 natively, AVX-512 or AMX). On an
+    AVX2-only CPU oneDNN has none: a cartpole update took about 12x float32's time on an AMD EPYC
+    (docs/speed.md)."""
+    if not str(device).startswith("cpu"):
+        return None
+    capability = torch.backends.cpu.get_cpu_capability()
+    if torch.ops.mkldnn._is_mkldnn_bf16_supported() and capability.startswith("AVX512"):
+        return None
+    return (f"this CPU ({capability}) has no bfloat16 hardware path: mixed precision runs about "
+            f"12x slower per update than float32 here (measured on an AVX2-only AMD EPYC)")
 
 
 def _scatter_tril(entries, d, rows, cols):
