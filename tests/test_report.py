@@ -10,7 +10,7 @@ import subprocess
 
 import pytest
 
-from symoden_bench import report, runner, sweep
+from symoden_bench import report, runner, sweep, tables
 from symoden_bench.store import file_sha256
 
 
@@ -46,11 +46,11 @@ def test_report_tables_and_files(store):
     for cell in data["table"]:          # every cell: ours, the paper's and their ratio, apart
         row = rows[(cell["task"], cell["split"])]
         k = header.index(f"{cell['family']} ours")
-        assert row[k].strip("* ") == report._fmt(cell["mean"])
-        assert row[k + 1] == report._fmt(cell["paper_mean"])
+        assert row[k].strip("* ") == tables.fmt(cell["mean"])
+        assert row[k + 1] == tables.fmt(cell["paper_mean"])
         if cell["paper_mean"]:
             ratio = cell["mean"] / cell["paper_mean"]
-            assert row[k + 2].strip() == report._fmt_ratio(ratio) and ratio == cell["ratio"]
+            assert row[k + 2].strip() == tables.fmt_ratio(ratio) and ratio == cell["ratio"]
     sym = rows[("pendulum-embed", "test")][header.index("symoden paper")]
     assert sym == "0.052"                           # task 2 SymODEN test, the paper's mean
     for (task, split), row in rows.items():         # one best per row, the lowest of its row
