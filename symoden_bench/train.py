@@ -9,7 +9,8 @@ Budget: the paper's public code made one Adam update per control group per epoch
 "group"``, the default), so 1000 epochs are 5000 updates on tasks 1-4 (9000 on tasks 5, 6), each
 over one control group's windows. ``batch = "full"`` makes one update per epoch over every
 window, an integer makes shuffled minibatches of that size. `TrainConfig.updates` states the
-budget; every run records it.
+budget; every run records it. The config and its checks: `symoden_bench.runspec`; the run
+folder's marker and files: `symoden_bench.runfolder`.
 """
 
 from __future__ import annotations
