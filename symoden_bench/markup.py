@@ -12,6 +12,7 @@ from pathlib import Path
 
 from symoden_bench import store as store_
 
+
 def _table_md(headers, rows, marks=None) -> str:
     """A Markdown table; a cell marked ``best`` is bold."""
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
@@ -34,7 +35,9 @@ def _table_html(headers, rows, marks=None) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
 
 
-def to_markdown(sections, store: Path, out: Path) -> str:
+def to_markdown(sections, out: Path) -> str:
+    """The Markdown of ``sections``, its figures linked relative to ``out`` (the report's
+    folder)."""
     md = []
     for kind, body in sections:
         if kind == "h1":
@@ -54,6 +57,9 @@ def to_markdown(sections, store: Path, out: Path) -> str:
 
 
 def to_html(sections, store: Path) -> str:
+    """One self-contained HTML page of ``sections``: figures and the videos of the store
+    ``store`` inlined as data URLs (a video that is not a plain file of the store is left out,
+    and said so)."""
     def img(p: Path) -> str:
         return "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode()
 

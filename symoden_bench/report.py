@@ -233,7 +233,7 @@ def write(store, out_dir=None, force: bool = False) -> Path:
                  ("p", f"Code: {_counted(commits)}. Machine of each run's last sitting: "
                        f"{_counted(machines)}. Dependencies (of the first run):"),
                  ("table", (["package", "version"], [[k, v] for k, v in dep.items()], None))]
-    for name, text in (("report.md", to_markdown(sections, store, out)),
+    for name, text in (("report.md", to_markdown(sections, out)),
                        ("report.html", to_html(sections, store))):
         with atomic_path(out / name) as tmp:
             Path(tmp).write_text(text)

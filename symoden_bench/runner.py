@@ -30,10 +30,10 @@ from pathlib import Path
 from symoden_bench._io import write_json
 from symoden_bench.provenance import cores
 from symoden_bench.runfolder import RESUME_FILES, write_status
+from symoden_bench.runspec import RunSpec
 from symoden_bench.store import (TERMINAL, StoreError, add_sweep, control_json, json_problem,
                                  open_store, refuse_mixing, run_problem, run_state, set_aside,
                                  write_result)
-from symoden_bench.runspec import RunSpec
 from symoden_bench.sweep import Preset
 
 

@@ -11,6 +11,7 @@ from symoden_bench import paper, tasks
 from symoden_bench.data import SPLITS
 from symoden_bench.records import FAMILY_ORDER, aggregate, collect, group_order
 
+
 def fmt(x) -> str:
     """A number as the tables print it: three significant digits, '-' for none."""
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
