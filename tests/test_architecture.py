@@ -1,4 +1,5 @@
-"""The import layers of docs/architecture.md: no import circle, and the store without torch."""
+"""The import layers of docs/architecture.md: no import circle, the store without torch, and no
+module over 500 lines."""
 
 import ast
 import subprocess
@@ -141,3 +142,11 @@ print(sorted(m for m in ("torch", "mujoco") if m in sys.modules))
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_no_module_is_over_500_lines():
+    """A module that outgrows 500 lines holds more than one concern (issue 23 split
+    controllers/bench.py at 852, report.py at 655 and train.py at 566)."""
+    long = {name: n for name, path in _modules().items()
+            if (n := len(path.read_text().splitlines())) > 500}
+    assert not long, long
