@@ -273,3 +273,17 @@ def test_an_interrupted_benchmark_resumes_from_the_cells_it_finished(tmp_path, m
     job = (scenarios.SCENARIOS["pendulum-swingup"], "truth", "energy-shaping", None, 2, None)
     (tmp_path / "cut" / table.PARTIAL / f"{table._digest(job)}.npz").write_bytes(b"not a zip")
     assert strip(table.run(out=tmp_path / "cut", **kw)) == strip(whole)
+
+
+def test_the_reference_models_are_found_from_any_folder_and_their_absence_is_one_line(
+        tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)                   # not the repository: found from the package
+    todo, _ = table.plan(["pendulum-swingup"], ["symoden"])
+    (s, fam, c, mr), = todo
+    assert mr.path.parts[-3:-1] == ("paper", "runs") and mr.file.is_file()
+    assert capsys.readouterr().err == ""
+    monkeypatch.setattr(cells, "committed", lambda p: tmp_path / "not-installed")
+    todo, skipped = table.plan(["pendulum-swingup"], ["symoden"])
+    err = capsys.readouterr().err
+    assert todo == [] and skipped[0]["why"] == "missing"
+    assert err.count("\n") == 1 and "are not in this installation" in err

@@ -113,6 +113,17 @@ class ModelRun:
         return load_run(self.path).model
 
 
+def committed(path) -> Path:
+    """A folder of the repository's committed results (e.g. REFERENCE_STORE) as given: from the
+    working directory where it is there, else from the repository this package runs from (an
+    editable install or a checkout), else as given (an installed wheel has none)."""
+    p = Path(path)
+    if p.is_absolute() or p.exists():
+        return p
+    repo = Path(__file__).resolve().parents[2] / p
+    return repo if repo.exists() else p
+
+
 def find_models(store=REFERENCE_STORE, runs=(), fully_actuated=FULLY_ACTUATED_MODELS,
                 sac=SAC_MODELS) -> dict:
     """(task, family) -> ModelRun: the finished seed-0 runs of the results store ``store`` (as
@@ -121,6 +132,8 @@ def find_models(store=REFERENCE_STORE, runs=(), fully_actuated=FULLY_ACTUATED_MO
     run folders ``runs`` (not reference models; they replace the others of the same cell); and
     (scenario, "sac") -> ModelRun: the finished SAC folders in ``sac``."""
     found = {}
+    store, fully_actuated, sac = (None if p is None else committed(p)
+                                  for p in (store, fully_actuated, sac))
     if sac is not None and Path(sac).is_dir():
         for d in sorted(Path(sac).iterdir()):
             cfg = (_store.read_json(d / "config.json") or {}).get("config") or {}

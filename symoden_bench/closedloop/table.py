@@ -29,6 +29,7 @@ from symoden_bench.closedloop.cells import (FAMILIES, FULLY_ACTUATED_MODELS, MOD
                                             SAC_MODELS, SUCCESS_RULE, TRACES,
                                             BenchError, Cell, TrainingSupport,
                                             find_models, load_traces, run_cell, save_traces)
+from symoden_bench.closedloop import cells
 from symoden_bench.closedloop.episode import Episodes
 from symoden_bench.closedloop.model import ModelLacks, TaskMismatch, capabilities_of
 from symoden_bench.closedloop.scenarios import SCENARIOS, Scenario
@@ -53,6 +54,10 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
             raise BenchError(f"unknown {what}(s) {', '.join(map(repr, bad))}; known: "
                              f"{', '.join(known)}")
     found = find_models(store, runs)
+    if store == REFERENCE_STORE and not (cells.committed(store) / "runs").is_dir():
+        print(f"note: the reference models ({REFERENCE_STORE}) are not in this installation "
+              f"(a wheel has no docs/results): give --store DIR or --runs RUN_DIR",
+              file=sys.stderr)
     todo, skipped = [], []
     for sname in scenarios:
         s = SCENARIOS[sname]
