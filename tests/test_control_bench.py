@@ -241,7 +241,8 @@ def test_cells_run_in_worker_processes_as_they_do_here(tmp_path):
         np.testing.assert_array_equal(a.x, b.x)
 
 
-def test_an_interrupted_benchmark_resumes_from_the_cells_it_finished(tmp_path, monkeypatch):
+def test_an_interrupted_benchmark_resumes_from_the_cells_it_finished(tmp_path, monkeypatch,
+                                                                    capsys):
     kw = dict(scenarios=["pendulum-swingup-u2", "pendulum-swingup"], families=["truth"],
               controllers=["swingup-lqr", "energy-shaping"], n=2, video=False, store=None)
     whole = table.run(out=tmp_path / "whole", **kw)
@@ -272,7 +273,12 @@ def test_an_interrupted_benchmark_resumes_from_the_cells_it_finished(tmp_path, m
     (tmp_path / "cut" / table.PARTIAL).mkdir()
     job = (scenarios.SCENARIOS["pendulum-swingup"], "truth", "energy-shaping", None, 2, None)
     (tmp_path / "cut" / table.PARTIAL / f"{table._digest(job)}.npz").write_bytes(b"not a zip")
+    capsys.readouterr()
     assert strip(table.run(out=tmp_path / "cut", **kw)) == strip(whole)
+    warned = [line for line in capsys.readouterr().err.splitlines() if "damaged" in line]
+    assert len(warned) == 1 and "set aside as" in warned[0] and "run again" in warned[0]
+    aside = tmp_path / "cut" / table.PARTIAL / f"{table._digest(job)}.damaged"
+    assert aside.read_bytes() == b"not a zip"                # kept for a look, not trusted
 
 
 def test_the_reference_models_are_found_from_any_folder_and_their_absence_is_one_line(

@@ -213,6 +213,11 @@ def _cells(jobs, workers: int, partial: Path) -> list:
         kept = _load_cell(paths[i], j[0]) if paths[i].exists() else None
         if kept is not None:
             finish(i, kept, note=", kept from an interrupted run")
+        elif paths[i].exists():           # damaged: kept aside for a look, and run again
+            aside = paths[i].with_suffix(".damaged")
+            paths[i].replace(aside)
+            print(f"  damaged: {paths[i]} cannot be read: set aside as {aside.name}, the cell "
+                  f"is run again", file=sys.stderr)
     todo = [i for i in range(len(jobs)) if got[i] is None]
     if workers <= 1 or len(todo) <= 1:
         for i in todo:
