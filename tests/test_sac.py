@@ -56,3 +56,13 @@ def test_the_policy_is_scored_as_a_cell_with_the_same_rule_and_limits(trained, m
     assert todo == [] and [(c["scenario"], c["why"]) for c in skipped] == [
         (SHORT.name, "missing"), ("pendulum-swingup", "refused")]
     assert "symoden-bench sac --scenario short-u2" in skipped[0]["reason"]
+
+
+def test_without_the_rl_extra_the_row_says_what_to_install_in_one_line(monkeypatch, tmp_path):
+    import importlib.util
+    find = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "shimmy" else find(name, *a))
+    with pytest.raises(ImportError, match=r'needs shimmy: pip install .*"\.\[rl\]"') as e:
+        sac.train("pendulum-swingup-u2", tmp_path / "sac", steps=10)
+    assert "\n" not in str(e.value) and not (tmp_path / "sac").exists()   # nothing made

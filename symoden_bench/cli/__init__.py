@@ -57,8 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return args.func(args)
-    except (ValueError, RuntimeError, OSError, ArithmeticError) as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (ValueError, RuntimeError, OSError, ArithmeticError, ImportError) as e:
+        print(f"error: {e}", file=sys.stderr)        # an optional package not installed, too
         return 1
     except MemoryError as e:
         print(f"error: out of memory{': ' + str(e) if str(e) else ''} (ask for less: fewer "

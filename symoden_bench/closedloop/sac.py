@@ -29,6 +29,17 @@ HYPERPARAMETERS = {"policy": "MlpPolicy", "learning_rate": 3e-4, "buffer_size": 
 """Stable-Baselines3's SAC defaults (2.x), written out so that a folder records what it ran."""
 
 
+def require() -> None:
+    """Raise ImportError (one line) unless the ``rl`` extra is installed: without shimmy the
+    gymnasium ids are not registered, without Stable-Baselines3 there is no SAC."""
+    import importlib.util
+    missing = [m for m in ("stable_baselines3", "gymnasium", "shimmy")
+               if importlib.util.find_spec(m) is None]
+    if missing:
+        raise ImportError(f"the SAC row needs {', '.join(missing)}: pip install -c "
+                          f"constraints.txt -e \".[rl]\"")
+
+
 def _env(scenario, seed: int, monitor=None):
     import gymnasium
 
@@ -54,6 +65,7 @@ def train(scenario: str, out, steps: int = STEPS, seed: int = 0, progress: bool 
     from symoden_bench import provenance
     from symoden_bench._io import write_json
 
+    require()
     if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= STEPS:
         raise ValueError(f"steps must be an integer in 1 ... {STEPS}, got {steps!r}")
     out = Path(out)
@@ -84,7 +96,10 @@ def train(scenario: str, out, steps: int = STEPS, seed: int = 0, progress: bool 
     hp = {k: v for k, v in HYPERPARAMETERS.items() if k != "policy"}
     model = SAC(HYPERPARAMETERS["policy"], env, seed=seed, device="cpu", verbose=0, **hp)
     t0 = time.perf_counter()
-    model.learn(total_timesteps=steps, callback=Bar())
+    try:
+        model.learn(total_timesteps=steps, callback=Bar())
+    finally:
+        env.close()                                         # the Monitor's csv with it
     wall = time.perf_counter() - t0
     model.save(out / "sac.zip")
     learning_curve(out)
@@ -130,6 +145,7 @@ class Policy:
     needs = ()
 
     def __init__(self, folder):
+        require()
         from stable_baselines3 import SAC
         self.folder = Path(folder)
         self.config = json.loads((self.folder / "config.json").read_text())["config"]
