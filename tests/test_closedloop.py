@@ -218,9 +218,9 @@ def test_record_writes_a_runs_control_result_in_one_call(tmp_path):
     assert record.law_text({"K_d": 3.0, "damping_on": "v"}) == "K_d = 3 on dq/dt"
 
 
-def test_one_scenario_class_one_rule_one_loop():
-    """Facts of the code: the package defines one Scenario class, the success rule has one home
-    (symoden_bench.envs.success) and every closed loop goes through run_episodes."""
+def test_one_scenario_class_and_one_home_for_the_success_rule():
+    """Facts of the code: the package defines one Scenario class, the success rule's constants
+    have one home (symoden_bench.envs.success), and control.py and controllers/ are gone."""
     import ast
     import symoden_bench
     root = Path(symoden_bench.__file__).parent

@@ -118,11 +118,12 @@ def control(args) -> int:
     ep = record.run_scenario(name, model=run.model if run else None,
                              controller=args.controller, **law)
     # gains or a controller set by hand make a result of their own, beside the scenario's
-    own = (args.K_d is None or args.K_d == s.law.get("K_d")) and args.controller in (
-        None, s.controller)
-    result = name if own else "-".join(
-        [name] + ([args.controller] if args.controller not in (None, s.controller) else [])
-        + ([f"Kd{args.K_d:g}"] if args.K_d is not None and args.K_d != s.law.get("K_d") else []))
+    parts = [name]
+    if args.controller not in (None, s.controller):
+        parts.append(args.controller)
+    if args.K_d not in (None, s.law.get("K_d")):
+        parts.append(f"Kd{args.K_d:g}")
+    result = "-".join(parts)
     source = f"the {run.config.model} model of {run.path}" if run else "the analytic model"
     written = record.record(ep, name, run_dir=run.path if run else None, plot=args.plot,
                             video=args.video, model=run.model if args.ghost else None,

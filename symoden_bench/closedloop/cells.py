@@ -396,6 +396,19 @@ def run_cell(scenario: Scenario | str, family: str, controller_name: str, model=
     return Cell(row=row, episodes=ep, path=path, extra=extra, scenario=s)
 
 
+def jsonable(obj):
+    """``obj`` with numpy arrays and numbers as lists and floats (non-finite: None), for JSON."""
+    if isinstance(obj, dict):
+        return {k: jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (tuple, list)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
 def _nanmedian(a) -> float | None:
     """The median of the finite entries of ``a``; None where there are none."""
     a = np.asarray(a, dtype=float)

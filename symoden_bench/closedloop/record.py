@@ -43,9 +43,9 @@ def summary(ep: Episodes) -> dict:
     """The summary of a one-episode run: ``success`` (held), ``reached``, ``held``,
     time_to_target_s (None where not reached), ``return``, peak_abs_u, effort,
     clipped_fraction, ``failure`` (or None) and the controller with its law's gains."""
+    from symoden_bench.closedloop.cells import jsonable
     ttt = float(ep.time_to_target_s[0])
-    law = {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
-           for k, v in ep.info.get("law", {}).items()}
+    law = jsonable(ep.info.get("law", {}))
     return {"success": bool(ep.held[0]), "reached": bool(ep.reached[0]),
             "held": bool(ep.held[0]), "time_to_target_s": None if np.isnan(ttt) else ttt,
             "return": float(ep.returns[0]), "peak_abs_u": float(ep.peak_abs_u[0]),

@@ -12,7 +12,6 @@ import contextlib
 import functools
 import hashlib
 import json
-import math
 import shutil
 import sys
 import zipfile
@@ -27,7 +26,7 @@ from symoden_bench.closedloop import CONTROLLERS
 from symoden_bench.closedloop.cells import (FAMILIES, FULLY_ACTUATED_MODELS, MODEL_FREE,
                                             MPC_DTYPE, N_DEFAULT, REFERENCE_STORE, ROW_KEYS,
                                             SAC_MODELS, SUCCESS_RULE, TRACES,
-                                            BenchError, Cell, TrainingSupport,
+                                            BenchError, Cell, TrainingSupport, jsonable,
                                             find_models, load_traces, run_cell, save_traces)
 from symoden_bench.closedloop import cells
 from symoden_bench.closedloop.episode import Episodes
@@ -146,7 +145,7 @@ def _digest(job) -> str:
     s, fam, c, mr, n, _ = job
     h = hashlib.sha256(json.dumps(
         {"scenario": s.name, "domain": s.domain, "env_task": s.env_task,
-         "options": _jsonable(s.options), "law": _jsonable(s.law), "family": fam,
+         "options": jsonable(s.options), "law": jsonable(s.law), "family": fam,
          "controller": c, "n": n, "rule": SUCCESS_RULE, "mpc_dtype": str(MPC_DTYPE),
          "mpc": _mpc_sizes().get(s.domain) if c == "mppi-lqr" else None},
         sort_keys=True).encode())
@@ -169,7 +168,7 @@ def _save_cell(path: Path, cell: Cell) -> None:
     ep = cell.episodes
     arrays = {f"episodes.{k}": getattr(ep, k) for k in _EPISODE_ARRAYS}
     arrays.update({f"path.{k}": v for k, v in cell.path.items()})
-    arrays["meta"] = np.array(json.dumps(_jsonable(
+    arrays["meta"] = np.array(json.dumps(jsonable(
         {"row": cell.row, "extra": cell.extra, "failure": ep.failure, "dt": ep.dt,
          "ms_per_step": ep.ms_per_step, "info": ep.info})))
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -310,7 +309,7 @@ def _run(out: Path, todo, skipped, n, video, workers) -> list[dict]:
     details = {
         "success_rule": SUCCESS_RULE, "n": n, "seeds": list(range(n)),
         "scenarios": {s.name: {"domain": s.domain, "env_task": s.env_task,
-                               "options": _jsonable(s.options), "law": _jsonable(s.law),
+                               "options": jsonable(s.options), "law": jsonable(s.law),
                                "about": s.about}
                       for s in {c.scenario.name: c.scenario for c in cells}.values()},
         "mpc_sizes": _mpc_sizes(), "mpc_dtype": str(MPC_DTYPE).removeprefix("torch."),
@@ -459,18 +458,6 @@ def _as_list(v) -> list:
 def _mpc_sizes() -> dict:
     from symoden_bench.closedloop.mpc import SIZES
     return SIZES
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (tuple, list)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
 
 
 def _names(values) -> list | None:
