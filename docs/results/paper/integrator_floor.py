@@ -10,7 +10,7 @@ and the observation's dimensions; mean and std over trajectories). That number i
 the paper's errors that has nothing to do with a model: even the true dynamics, integrated as
 the paper's data were, score it against exact data.
 
-    python docs/results/integrator_floor.py          # prints the Markdown table
+    python docs/results/paper/integrator_floor.py    # prints the Markdown table
 """
 
 import numpy as np

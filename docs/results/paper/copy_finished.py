@@ -1,7 +1,7 @@
 """Copy the finished runs of an in-progress results store into a committed one, without
 checkpoints, and rewrite the committed store's report.
 
-    python docs/results/copy_finished.py /root/campaign/stores/paper docs/results/paper
+    python docs/results/paper/copy_finished.py /root/campaign/stores/paper docs/results/paper
 
 The campaign trains into a store outside the work tree (its checkpoints resume there); this
 copies every run whose result.json is finished or diverged, leaving out checkpoint.pt and the

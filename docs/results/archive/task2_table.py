@@ -1,9 +1,10 @@
-"""Print the README's task 2 tables (per seed, then per family) from the runs at the paper's
-settings in docs/results/paper-t2-FAMILY-sSEED/ (other folders, e.g. a variant's, are left out):
+"""Print the task 2 tables of docs/models.md (per seed, then per family) from the runs at the
+paper's settings in docs/results/archive/paper-t2-FAMILY-sSEED/, this script's folder (other
+folders, e.g. a variant's, are left out):
 
-    python docs/results/task2_table.py
+    python docs/results/archive/task2_table.py
 
-Paste the output over the README's two tables when a run is added."""
+Paste the output over those two tables when a run is added."""
 
 import json
 import re

@@ -1,7 +1,7 @@
 """Print the README's reference table (between its `<!-- reference-table -->` markers) from the
-committed paper store, or write it into README.md with ``--write``:
+committed paper store (this script's folder), or write it into README.md with ``--write``:
 
-    python docs/results/readme_table.py [--write]
+    python docs/results/paper/readme_table.py [--write]
 
 tests/test_stores.py fails while the README's table differs from this one."""
 
@@ -11,12 +11,12 @@ from pathlib import Path
 
 from symoden_bench import report, sweep
 
-ROOT = Path(__file__).resolve().parents[2]
+STORE = Path(__file__).resolve().parent        # docs/results/paper
+ROOT = STORE.parents[2]                         # the repository
 
 
 def table() -> str:
-    return report.reference_table(ROOT / "docs" / "results" / "paper",
-                                  sweep.load("paper", ["sweep.seeds=[0]"]))
+    return report.reference_table(STORE, sweep.load("paper", ["sweep.seeds=[0]"]))
 
 
 if __name__ == "__main__":
