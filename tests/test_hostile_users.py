@@ -70,7 +70,8 @@ def test_train_out_refuses_a_folder_of_the_users_own_files(tmp_path):
 
 def test_a_committed_run_folder_without_the_marker_is_still_a_run_folder(tmp_path):
     """Run folders written before the marker (config.json with status.json) are recognised."""
-    committed = Path(__file__).resolve().parents[1] / "docs" / "results" / "paper-t2-naive-s0"
+    committed = (Path(__file__).resolve().parents[1] / "docs" / "results" / "archive"
+                 / "paper-t2-naive-s0")
     d = _copy(committed, tmp_path)
     assert store.is_run_folder(d) and not (d / store.MARKER).exists()
     c = TrainConfig(task="pendulum-qp", model="naive", epochs=1, n_train=4).resolved()

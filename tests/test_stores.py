@@ -69,4 +69,4 @@ def test_the_report_rebuilds_from_the_store_with_the_same_tables(name, tmp_path)
 def test_the_readme_shows_the_paper_stores_headline_table():
     table = report.reference_table(RESULTS / "paper", _preset("paper"))
     assert table in (ROOT / "README.md").read_text(), \
-        "the README's reference table is stale: python docs/results/readme_table.py --write"
+        "the README's reference table is stale: python docs/results/paper/readme_table.py --write"
