@@ -11,7 +11,7 @@ import numpy as np
 from symoden_bench import store as store_
 from symoden_bench import tasks
 from symoden_bench.data import SPLITS
-from symoden_bench.runspec import parse_run_id
+from symoden_bench.runspec import is_cell, parse_run_id
 
 FAMILY_ORDER = ("naive", "geometric", "unstructured", "symoden", "hnn")
 """The families in the order of the paper's tables; others follow, by name."""
@@ -25,6 +25,8 @@ def collect(store) -> list[dict]:
     store = store_.open_store(store, create=False)
     records = []
     for d in store_.run_dirs(store):
+        if is_cell(store_.read_json(d / "spec.json")):      # a control cell: its own section
+            continue
         run = store_.read_run(d)
         cfg, external, result = run.spec.get("config", {}), run.external, run.result or {}
         rec = {"id": run.id, "task": cfg.get("task") or (external or {}).get("task"),
@@ -56,15 +58,19 @@ def collect(store) -> list[dict]:
         records.append(rec)
     present = {r["id"] for r in records}
     for run_id in store_.listed_runs(store):
-        if run_id not in present:
-            records.append(_missing(run_id))
+        if run_id not in present and (missing := _missing(run_id)):
+            records.append(missing)
     return records
 
 
-def _missing(run_id: str) -> dict:
+def _missing(run_id: str) -> dict | None:
     """The record of a run a sweep listed that has no folder, from its id
-    (`symoden_bench.runspec.parse_run_id`)."""
-    named = parse_run_id(run_id)
+    (`symoden_bench.runspec.parse_run_id`); None for a control cell's id (the control section
+    reports its cells)."""
+    try:
+        named = parse_run_id(run_id)
+    except ValueError:
+        return None
     return {"id": run_id, "task": named["task"], "family": named["model"], "external": False,
             "n_train": named["n_train"], "tau": named["tau"], "seed": named["seed"],
             "epochs": None,

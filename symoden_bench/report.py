@@ -124,9 +124,11 @@ def _is_report_folder(out: Path) -> bool:
         {"store", "runs", "table"} <= set(results)
 
 
-def write(store, out_dir=None, force: bool = False) -> Path:
-    """Write the report of ``store`` into ``out_dir`` (default ``store/report``); returns it. A
-    folder that holds anything but a report is refused, unless ``force``."""
+def write(store, out_dir=None, force: bool = False, video: bool = True) -> Path:
+    """Write the report of ``store`` into ``out_dir`` (default ``store/report``); returns it,
+    with the control benchmark's cells where the store has any (`closedloop.page.sections`;
+    ``video``: their video grids). A folder that holds anything but a report is refused, unless
+    ``force``."""
     store = store_.open_store(store, create=False)
     out = Path(out_dir) if out_dir else store / "report"
     if out.exists() and not out.is_dir():
@@ -138,6 +140,9 @@ def write(store, out_dir=None, force: bool = False) -> Path:
     (out / MARKER).write_text("a report folder of symoden-bench: 'symoden-bench report' "
                               "rewrites its files\n")
     records = collect(store)
+    from symoden_bench.closedloop import page    # here, not at the top: it reads numpy
+    cell_sections, cells = page.sections(store, out, video=video)
+    cell_provs = cells.pop("_provenance", [])
     groups = aggregate(records)
     head = headline(groups, records)
     taus = tau_table(groups)
@@ -151,7 +156,7 @@ def write(store, out_dir=None, force: bool = False) -> Path:
                            plots.paper_figure(scored, out / "figures" / "vs-paper.png")))
     # each run's provenance is its last sitting's: runs resumed elsewhere name another machine
     provs = [r.get("_provenance") or {} for r in records]
-    prov = next((p for p in provs if p), {})
+    prov = next((p for p in provs + cell_provs if p), {})
     info = store_.info(store)
 
     # every number, machine-readable
@@ -160,7 +165,7 @@ def write(store, out_dir=None, force: bool = False) -> Path:
     write_json(out / "results.json", _strict({"store": str(store), "sweeps": [
         {k: s[k] for k in ("preset", "source", "backend", "started")} for s in info.get("sweeps", [])],
         "runs": public, "groups": groups, "table": head, "tau": taus, "hnn": hnns,
-        "control": controls,
+        "control": controls, **({"control_cells": cells} if cells else {}),
         "provenance": prov}))
     keys = sorted({k for r in public for k in r}, key=lambda k: (k not in ("id", "task", "family"), k))
     with open(out / "results.csv", "w", newline="") as f:
@@ -173,12 +178,16 @@ def write(store, out_dir=None, force: bool = False) -> Path:
         n_by[r["status"]] += 1
     status_line = ", ".join(f"{n} {s}" for s, n in sorted(n_by.items()))
     sweeps = ", ".join(sorted({s["preset"] for s in info.get("sweeps", [])})) or "-"
-    intro = (f"Results store `{store}` (presets: {sweeps}): {len(records)} runs, {status_line}. "
-             f"Errors are per-trajectory squared errors (summed over the trajectory's points and "
-             f"the observation's dimensions). *ours* is the mean over seeds of each seed's mean, "
-             f"+- the std over seeds where there are several (the per-trajectory stds are in "
-             f"results.json); *paper* the paper's mean; *ratio* ours / paper. The lowest error of "
-             f"each row is in bold.")
+    n_cells = len(cells.get("cells", []))
+    scoring = ("Errors are per-trajectory squared errors (summed over the trajectory's points "
+               "and the observation's dimensions). *ours* is the mean over seeds of each seed's "
+               "mean, +- the std over seeds where there are several (the per-trajectory stds are "
+               "in results.json); *paper* the paper's mean; *ratio* ours / paper. The lowest "
+               "error of each row is in bold.")
+    intro = (f"Results store `{store}` (presets: {sweeps}): {len(records)} runs"
+             + (f", {status_line}" if records else "")
+             + (f"; {n_cells} control-benchmark cells" if cells else "") + "."
+             + (" " + scoring if records else ""))
 
     settings = []
     for task in dict.fromkeys(r["task"] for r in head):
@@ -198,8 +207,8 @@ def write(store, out_dir=None, force: bool = False) -> Path:
     run_marks = [[None, None if r["status"] == "finished" else "bad"] + [None] * 8
                  for r in records]
     dep = prov.get("dependencies", {})
-    machines = Counter(_machine(p["machine"]) for p in provs if p.get("machine"))
-    commits = Counter(_commit(p["code"]) for p in provs if p.get("code"))
+    machines = Counter(_machine(p["machine"]) for p in provs + cell_provs if p.get("machine"))
+    commits = Counter(_commit(p["code"]) for p in provs + cell_provs if p.get("code"))
     from symoden_bench.closedloop import record    # here, not at the top: it imports torch
     c_headers = ["scenario", "controller from", "damping", "success", "time to target (s)",
                  "peak |u|", "effort", "video", "note"]
@@ -225,12 +234,14 @@ def write(store, out_dir=None, force: bool = False) -> Path:
                      *[("video", (c, v)) for c in controls for v in c["videos"]],
                      *[("figure", (f"{c['scenario']}: {c['run']}", store / c["plot"]))
                        for c in controls if c.get("plot")]]
-    sections += [("h2", "Figures"), *[("figure", (c, p)) for c, p in figures]]
-    if not figures:
-        sections.append(("p", "No finished runs to plot."))
-    sections += [("h2", "Runs"), ("table", (run_headers, run_rows, run_marks)),
-                 ("h2", "Provenance"),
-                 ("p", f"Code: {_counted(commits)}. Machine of each run's last sitting: "
+    sections += cell_sections
+    if records:
+        sections += [("h2", "Figures"), *[("figure", (c, p)) for c, p in figures]]
+        if not figures:
+            sections.append(("p", "No finished runs to plot."))
+        sections += [("h2", "Runs"), ("table", (run_headers, run_rows, run_marks))]
+    sections += [("h2", "Provenance"),
+                 ("p", f"Code: {_counted(commits)}. Machine of each record's last sitting: "
                        f"{_counted(machines)}. Dependencies (of the first run):"),
                  ("table", (["package", "version"], [[k, v] for k, v in dep.items()], None))]
     for name, text in (("report.md", to_markdown(sections, out)),

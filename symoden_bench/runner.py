@@ -30,16 +30,24 @@ from pathlib import Path
 from symoden_bench._io import write_json
 from symoden_bench.provenance import cores
 from symoden_bench.runfolder import RESUME_FILES, write_status
-from symoden_bench.runspec import RunSpec
-from symoden_bench.store import (TERMINAL, StoreError, add_sweep, control_json, json_problem,
-                                 open_store, refuse_mixing, run_problem, run_state, set_aside,
-                                 write_result)
+from symoden_bench.runspec import RunSpec, is_cell
+from symoden_bench.store import (TERMINAL, StoreError, add_sweep, open_store, refuse_mixing,
+                                 run_problem, run_state, set_aside, write_result)
 from symoden_bench.sweep import Preset
 
 
 def execute(spec: dict, run_dir: str, threads: int) -> dict:
-    """Train (and evaluate) one run into ``run_dir``; never raises for a failure of the run
-    itself: it is recorded in result.json (and traceback.txt). Runs in a worker process."""
+    """Do one record of a store into ``run_dir``: train (and evaluate) a run, or run a
+    control-benchmark cell (`symoden_bench.closedloop.cellstore.execute`); never raises for a
+    failure of the record itself: it is recorded in result.json (and traceback.txt). Runs in a
+    worker process."""
+    if is_cell(spec):
+        from symoden_bench.closedloop import cellstore
+        return cellstore.execute(spec, run_dir, threads)
+    return _train(spec, run_dir, threads)
+
+
+def _train(spec: dict, run_dir: str, threads: int) -> dict:
     import torch
 
     from symoden_bench import provenance, score
@@ -147,12 +155,20 @@ class Summary:
         return not self.unfinished and not self.failed
 
 
-def _prepare_data(specs: list[RunSpec], progress: bool) -> None:
-    """Generate every dataset the runs need once, here, before workers race to."""
+def _prepare_data(specs: list, progress: bool) -> None:
+    """Generate every dataset the records need once, here, before workers race to: a run's
+    training data, a cell's model task's (its training support)."""
     from symoden_bench import data
-    needed = sorted({(s.config.task, s.config.n_train, s.config.data_seed) for s in specs})
-    for task, n, seed in needed:
+    from symoden_bench.runspec import CellSpec
+    needed = {(s.config.task, s.config.n_train, s.config.data_seed) for s in specs
+              if isinstance(s, RunSpec)}
+    for task, n, seed in sorted(needed):
         data.load(task, n, seed, progress=progress)
+    if any(isinstance(s, CellSpec) for s in specs):       # at its defaults, as TrainingSupport
+        from symoden_bench.closedloop.cellstore import scenario_of
+        for task in sorted({scenario_of(s).model_task for s in specs
+                            if isinstance(s, CellSpec)}):
+            data.load(task, progress=progress)
 
 
 def run_sweep(preset: Preset, out, *, backend: str = "local", workers: int | None = None,
@@ -218,22 +234,45 @@ def _wait_for_workers(out: Path, timeout: float = 10.0) -> None:
 
 
 def _run_sweep(preset, out, backend, workers, threads, address, progress, t_start) -> Summary:
-    specs = preset.runs()
-    add_sweep(out, preset, [s.id for s in specs], backend)
+    summary = run_records(out, preset.name, preset.source, preset.to_dict(), preset.runs(),
+                          backend=backend, workers=workers, threads=threads, address=address,
+                          progress=progress)
+    if preset.control:           # the cells of the preset's control scenarios, from its models
+        from symoden_bench.closedloop import cellstore
+        specs, not_run = cellstore.preset_cells(preset, out)
+        if specs:
+            cells = run_records(out, preset.name, preset.source, preset.to_dict(), specs,
+                                backend=backend, workers=workers, address=address,
+                                progress=progress, not_run=not_run)
+            summary.controlled = cells.finished + cells.skipped
+            summary.failed += cells.failed
+            summary.unfinished += cells.unfinished
+    summary.wall_s = time.perf_counter() - t_start
+    return summary
 
-    summary = Summary(total=len(specs))
+
+def run_records(out: Path, name: str, source: str, spec: dict, records: list, *,
+                backend: str = "local", workers: int | None = None, threads: int | None = None,
+                address: str | None = None, progress: bool = True,
+                not_run: list | None = None) -> Summary:
+    """Do every record of ``records`` (`RunSpec` or `CellSpec`) not yet done in the store
+    ``out``, whose lock the caller holds: listed in store.json as a sweep of ``name`` (from
+    ``source``, ``spec``; with ``not_run``, the cells that could not be planned and why), done
+    ones skipped, damaged ones set aside and redone, the rest on ``backend``."""
+    add_sweep(out, name, source, spec, [r.id for r in records], backend, not_run=not_run)
+    summary = Summary(total=len(records))
     todo = []
-    for s in specs:
-        d = out / "runs" / s.id
+    for r in records:
+        d = out / "runs" / r.id
         problem = run_problem(d)
         if problem:
             set_aside(out, d, problem)
         state = run_state(d)
         if state is not None and state["status"] in TERMINAL:
-            summary.skipped.append(s.id)
+            summary.skipped.append(r.id)
         else:
-            todo.append(s)
-    cuda = any(s.config.device.startswith("cuda") for s in todo)
+            todo.append(r)
+    cuda = any(getattr(r, "config", None) and r.config.device.startswith("cuda") for r in todo)
     if workers is None:
         if cuda:
             import torch
@@ -242,71 +281,15 @@ def _run_sweep(preset, out, backend, workers, threads, address, progress, t_star
             workers = cores()
     workers = max(1, min(workers, len(todo) or 1))
     threads = threads or max(1, cores() // workers)
+    what = "runs" if all(isinstance(r, RunSpec) for r in records) else "cells"
     say = print if progress else (lambda *a, **k: None)
-    say(f"{preset.name}: {len(specs)} runs, {len(summary.skipped)} already done, {len(todo)} to "
+    say(f"{name}: {len(records)} {what}, {len(summary.skipped)} already done, {len(todo)} to "
         f"run on {backend} ({workers} at a time, {threads} thread(s) each); store {out}")
     if todo:
         _prepare_data(todo, progress)
         runner = _run_ray if backend == "ray" else _run_local
-        runner(todo, out, workers, threads, address, summary, progress, cuda)
-    if preset.control:
-        summary.controlled = control_runs(specs, out, video=preset.control_video,
-                                          progress=progress)
-    summary.wall_s = time.perf_counter() - t_start
+        runner(todo, out, workers, threads, address, summary, progress, cuda, what)
     return summary
-
-
-def control_runs(specs: list[RunSpec], out: Path, *, video: bool = True,
-                 progress: bool = True) -> list[str]:
-    """Drive each finished run's paper scenario (`symoden_bench.closedloop.scenarios.of_task`)
-    with its default controller, energy shaping, built from its learned model, for the families
-    that have an energy and g: ``control-SCENARIO.json`` (the summary), ``control-SCENARIO.png`` and, with ``video``,
-    ``SCENARIO.mp4`` (the model's open-loop prediction as the ghost) in the run's folder. Runs
-    with a control result are left alone. A controller that diverges, or a video that cannot be
-    rendered (no GL), is recorded in the json and the sweep goes on. Returns the ids done now."""
-    from symoden_bench import models
-    from symoden_bench.closedloop import record, scenarios
-    from symoden_bench.closedloop.model import capabilities_of
-    from symoden_bench.train import load_run
-
-    todo = []
-    for s in specs:
-        name = scenarios.of_task(s.config.task)
-        d = out / "runs" / s.id
-        if name is None or "shaping" not in capabilities_of(models.get(s.config.model).exposes):
-            continue
-        if (run_state(d) or {}).get("status") != "finished":
-            continue
-        done = control_json(d, name)
-        if done.exists() and (problem := json_problem(done, ("success",))):
-            print(f"  damaged: {s.id}: {problem}: its control is redone", file=sys.stderr)
-            done.unlink()
-        if not done.exists():
-            todo.append((s.id, name, d))
-    bar = None
-    if progress and todo:
-        from tqdm.auto import tqdm
-        bar = tqdm(total=len(todo), desc="control", unit="run")
-    for spec_id, name, d in todo:
-        try:
-            run = load_run(d)
-        except Exception as e:    # damaged since the sweep checked it: set aside, redone later
-            set_aside(out, d, f"its model cannot be loaded for control ({type(e).__name__}: {e})")
-            continue
-        try:
-            result = record.run_scenario(name, model=run.model)
-        except Exception as e:        # a model that cannot drive it: recorded, go on
-            record.record_error(d, name, e)
-        else:
-            record.record(result, name, run_dir=d, plot=True, video=video or None,
-                           model=run.model, title=f"{name} ({run.config.model}, {spec_id})",
-                           render_errors="record")
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix_str(f"{name}: {spec_id}")
-    if bar is not None:
-        bar.close()
-    return [spec_id for spec_id, _, _ in todo]
 
 
 def _record(summary: Summary, spec_id: str, result: dict, bar) -> None:
@@ -314,21 +297,27 @@ def _record(summary: Summary, spec_id: str, result: dict, bar) -> None:
     if bar is not None:
         bar.update(1)
         bar.set_postfix_str(f"{result['status']}: {spec_id}")
+    if (r := result.get("row")) and bar is None:       # a cell: its verdict on one line
+        print(f"  {r['scenario']} / {r['family']} / {r['controller']}: reached {r['reached']}/"
+              f"{r['n']}, held {r['held']}/{r['n']} ({result['wall_s']:.0f} s)", flush=True)
+    elif (r := result.get("row")):
+        bar.write(f"  {r['scenario']} / {r['family']} / {r['controller']}: reached "
+                  f"{r['reached']}/{r['n']}, held {r['held']}/{r['n']} ({result['wall_s']:.0f} s)")
     if result["status"] != "finished":
         print(f"  {result['status']}: {spec_id}: {result.get('reason', '')}", file=sys.stderr)
     for note in result.get("notes", []):
         print(f"  note: {spec_id}: {note}", file=sys.stderr)
 
 
-def _bar(n: int, progress: bool):
+def _bar(n: int, progress: bool, what: str = "runs"):
     if not progress:
         return None
     from tqdm.auto import tqdm
-    return tqdm(total=n, desc="runs", unit="run")
+    return tqdm(total=n, desc=what, unit=what[:-1])
 
 
-def _run_local(todo, out, workers, threads, address, summary, progress, cuda) -> None:
-    bar = _bar(len(todo), progress)
+def _run_local(todo, out, workers, threads, address, summary, progress, cuda, what) -> None:
+    bar = _bar(len(todo), progress, what)
     ctx = get_context("spawn")
     slots = ctx.Queue()
     for k in range(workers):
@@ -426,7 +415,7 @@ def _worker_init(slots, cuda: bool, parent: int | None = None,
         os.environ["CUDA_VISIBLE_DEVICES"] = ids[slot % len(ids)]
 
 
-def _run_ray(todo, out, workers, threads, address, summary, progress, cuda) -> None:
+def _run_ray(todo, out, workers, threads, address, summary, progress, cuda, what) -> None:
     try:
         import ray
     except ImportError:
@@ -436,7 +425,7 @@ def _run_ray(todo, out, workers, threads, address, summary, progress, cuda) -> N
         kwargs = {"address": address} if address else {"num_cpus": workers * threads}
         ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
     remote = ray.remote(num_cpus=threads, num_gpus=1 if cuda else 0)(execute)
-    bar = _bar(len(todo), progress)
+    bar = _bar(len(todo), progress, what)
     pending = {remote.remote(s.to_dict(), str((out / "runs" / s.id).resolve()), threads): s.id
                for s in todo}
     try:

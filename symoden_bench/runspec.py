@@ -1,6 +1,6 @@
-"""The run specification: a training run's config (`TrainConfig`), a run of a sweep (`RunSpec`)
-and its id, built and parsed here; without torch, so that the results store can name and check
-runs without it.
+"""The run specification: a training run's config (`TrainConfig`), a run of a sweep (`RunSpec`),
+a cell of the control benchmark (`CellSpec`) and their ids, built and parsed here; without torch,
+so that the results store can name and check records without it.
 
     >>> from symoden_bench.runspec import RunSpec, TrainConfig, parse_run_id
     >>> spec = RunSpec(TrainConfig(task="pendulum-embed", model="symoden", epochs=1000))
@@ -227,10 +227,50 @@ class RunSpec:
         return cls(TrainConfig(**d["config"]), evaluate=d["evaluate"])
 
 
+@dataclass(frozen=True)
+class CellSpec:
+    """One cell of the control benchmark, a record of a results store beside the training runs:
+    a (``scenario``, ``family``, ``controller``) over seeds 0 ... n - 1, with everything its
+    result depends on besides the code: the scenario's ``settings`` (domain, env_task, options,
+    law; the success rule; MPC sizes) and the ``model`` it uses, None for the truth, else
+    {"store": the folder of its run (repository-relative where it is in the repository), "run":
+    the run folder's name, "sha256": the model file's hash}."""
+
+    scenario: str
+    family: str
+    controller: str
+    n: int
+    settings: dict
+    model: dict | None = None
+
+    @property
+    def id(self) -> str:
+        """``SCENARIO.FAMILY.CONTROLLER.nN.DIGEST``, the digest of the whole spec (a changed
+        setting or model file is a new cell); a family given as 'module:Class' is named by its
+        class."""
+        blob = json.dumps(self.to_dict(), sort_keys=True)
+        digest = hashlib.sha256(blob.encode()).hexdigest()[:8]
+        family = self.family.rpartition(":")[2].rpartition(".")[2]
+        return f"{self.scenario}.{family}.{self.controller}.n{self.n}.{digest}"
+
+    def to_dict(self) -> dict:
+        return {"cell": dataclasses.asdict(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CellSpec":
+        return cls(**d["cell"])
+
+
+def is_cell(spec) -> bool:
+    """Whether a record's ``spec.json`` content is a control-benchmark cell's."""
+    return isinstance(spec, dict) and isinstance(spec.get("cell"), dict)
+
+
 def run_id_of(spec) -> str | None:
-    """The id a run folder's ``spec.json`` content hashes to, or None if it is not a run spec."""
+    """The id a record's ``spec.json`` content hashes to (a run's or a cell's), or None if it
+    is neither."""
     try:
-        return RunSpec.from_dict(spec).id
+        return CellSpec.from_dict(spec).id if is_cell(spec) else RunSpec.from_dict(spec).id
     except (TypeError, KeyError, AttributeError):
         return None
 

@@ -15,7 +15,8 @@ Layout::
     runs/<task>.<name>.n<N>.external/   an external model's scores: spec.json, metrics.json,
                           result.json (`add_external`, ``symoden-bench score --results``)
     damaged/<run id>.<time>/  a run set aside because a file of it was damaged (damaged.txt)
-    .lock, .workers.lock  held by the sweep running on the store, and by each of its workers
+    .lock, .workers.lock  held by the sweep (or control benchmark) running on the store, and by
+                          each of its workers
 
 A run is done when its ``result.json`` is finished or diverged (`TERMINAL`) and its files match
 their checksums (`run_problem`; a damaged run is set aside and redone). ``status.json`` is what
@@ -43,7 +44,7 @@ from symoden_bench._io import inside, read_json, write_json
 # a run folder's own names (`symoden_bench.runfolder`), also read here as before they moved
 from symoden_bench.runfolder import (  # noqa: F401
     MARKER, RUN_FILES, is_run_file, is_run_folder, mark_run_folder, training_status, write_status)
-from symoden_bench.runspec import external_id, run_id_of
+from symoden_bench.runspec import external_id, is_cell, run_id_of
 
 if TYPE_CHECKING:                     # sweep imports train and torch; a store needs neither
     from symoden_bench.sweep import Preset
@@ -53,6 +54,9 @@ FORMAT = 1
 
 TERMINAL = ("finished", "diverged")
 """The statuses of a done run: kept, never redone."""
+
+CONTROL_BENCH = "control-bench"
+"""The name of a sweep of ``symoden-bench control-bench``: cells, which join any store."""
 
 
 class StoreError(ValueError):
@@ -200,7 +204,7 @@ def open_store(out, create: bool = True) -> Path:
         return out
     if not create:
         raise StoreError(f"{out} is not a symoden-bench results folder (no store.json)")
-    if out.exists() and any(p.name != ".gitkeep" for p in out.iterdir()):
+    if out.exists() and any(not p.name.startswith(".") for p in out.iterdir()):    # .lock
         raise StoreError(f"{out} exists and is not a symoden-bench results folder (no "
                          f"store.json); choose an empty or new folder")
     (out / "runs").mkdir(parents=True, exist_ok=True)
@@ -233,13 +237,18 @@ def info(out) -> dict:
     return read_json(Path(out) / "store.json") or {}
 
 
-def add_sweep(out, preset: Preset, run_ids: list[str], backend: str) -> None:
-    """Record in ``store.json`` a sweep of ``preset`` starting now on ``backend``."""
+def add_sweep(out, name: str, source: str, spec: dict, run_ids: list[str], backend: str,
+              not_run: list | None = None) -> None:
+    """Record in ``store.json`` a sweep starting now on ``backend``: of the preset ``name`` (from
+    the file ``source``, as ``spec``), or of the control benchmark (`CONTROL_BENCH`), with its
+    records' ids and, for cells, the ones that could not run and why (``not_run``)."""
     meta = Path(out) / "store.json"
     data = json.loads(meta.read_text())
-    data["sweeps"].append({"preset": preset.name, "source": preset.source,
-                           "spec": preset.to_dict(), "runs": run_ids, "backend": backend,
-                           "started": time.time()})
+    sweep = {"preset": name, "source": source, "spec": spec, "runs": run_ids,
+             "backend": backend, "started": time.time()}
+    if not_run:
+        sweep["not_run"] = not_run
+    data["sweeps"].append(sweep)
     write_json(meta, data)
 
 
@@ -415,7 +424,8 @@ def refuse_mixing(out, preset: Preset) -> None:
     folder whose ``spec.json`` is not the run its name says (a hash mismatch): nothing is mixed
     silently."""
     out = Path(out)
-    others = sorted({s.get("preset") for s in info(out).get("sweeps", [])} - {preset.name, None})
+    others = sorted({s.get("preset") for s in info(out).get("sweeps", [])}
+                    - {preset.name, CONTROL_BENCH, None})
     if others:
         raise StoreError(f"{out} holds runs of preset {', '.join(map(repr, others))}, not "
                          f"{preset.name!r}; use another --out for this preset")
@@ -446,5 +456,6 @@ def check(out, preset: Preset) -> Check:
             c.unfinished.append(run_id)
         else:
             c.done.append(run_id)
-    c.extra = [d.name for d in run_dirs(out) if d.name not in want]
+    c.extra = [d.name for d in run_dirs(out) if d.name not in want
+               and not is_cell(read_json(d / "spec.json"))]
     return c

@@ -22,9 +22,11 @@ The presets ship in ``symoden_bench/presets/`` (``smoke``, ``quick``, ``paper``,
     [evaluate]
     enabled = true
 
-    [control]                    # after training: each scenario driven by the learned model
-    enabled = false              # (runs of families exposing V and g, on a scenario's task)
-    video = true                 # and its video, the model's open-loop prediction as a ghost
+    [control]                    # after training: control-benchmark cells of the models
+    scenarios = ["paper"]        # scenario names or tags (`symoden_bench.closedloop.scenarios`)
+    controllers = []             # default: each scenario's default controller
+    n = 20                       # initial states per cell
+    video = true                 # each scenario's video grid in the report
 
 Every key and type is checked on load; an error names the file and the key.
 """
@@ -54,7 +56,8 @@ _TRAIN_KEYS = {"epochs": int, "batch": (str, int), "schedule": str, "lr": (float
                "weight_decay": (float, int), "solver": str, "dtype": str, "device": str,
                "compile": bool}
 _EVALUATE_KEYS = {"enabled": bool}
-_CONTROL_KEYS = {"enabled": bool, "video": bool}
+_CONTROL_KEYS = {"enabled": bool, "scenarios": (str, list), "controllers": list, "n": int,
+                 "video": bool}
 
 
 class PresetError(ValueError):
@@ -81,7 +84,9 @@ class Preset:
     train: dict = field(default_factory=dict)
     arch: dict = field(default_factory=dict)
     evaluate: bool = True
-    control: bool = False
+    control: tuple = ()
+    control_controllers: tuple = ()
+    control_n: int = 20
     control_video: bool = True
 
     def runs(self) -> list[RunSpec]:
@@ -187,6 +192,36 @@ MAX_RUNS = 10_000
 refused in one line, before any work)."""
 
 
+def _control(source: str, section: dict) -> dict:
+    """The Preset fields of a [control] section: the scenarios (names or tags, expanded;
+    ``enabled = true`` alone: the ``paper`` scenarios), controllers, n and video."""
+    from symoden_bench.closedloop import scenarios as sc
+    if not section.get("enabled", "scenarios" in section):
+        return {}
+    named = section.get("scenarios", ["paper"])
+    chosen = []
+    for name in [named] if isinstance(named, str) else named:
+        if not isinstance(name, str):
+            raise PresetError(f"{source}: control.scenarios must list names or tags, got "
+                              f"{name!r}")
+        found = [name] if name in sc.SCENARIOS else list(sc.tagged(name))
+        if not found:
+            tags = sorted({t for s in sc.SCENARIOS.values() for t in s.tags})
+            raise PresetError(f"{source}: control.scenarios: {name!r} is neither a scenario "
+                              f"({', '.join(sc.SCENARIOS)}) nor a tag ({', '.join(tags)})")
+        chosen += [n for n in found if n not in chosen]
+    from symoden_bench.closedloop import CONTROLLER_NAMES
+    bad = [c for c in section.get("controllers", []) if c not in CONTROLLER_NAMES]
+    if bad:
+        raise PresetError(f"{source}: control.controllers: unknown {', '.join(map(repr, bad))}; "
+                          f"known: {', '.join(CONTROLLER_NAMES)}")
+    n = section.get("n", 20)
+    if isinstance(n, bool) or n < 1:
+        raise PresetError(f"{source}: key 'control.n' must be an integer >= 1, got {n!r}")
+    return {"control": tuple(chosen), "control_controllers": tuple(section.get("controllers", ())),
+            "control_n": n, "control_video": section.get("video", True)}
+
+
 def from_dict(raw: dict, name: str, source: str, force: bool = False) -> Preset:
     """A checked `Preset` from the parsed TOML ``raw`` (errors name ``source`` and the key); a
     grid of more than `MAX_RUNS` runs is refused unless ``force``."""
@@ -233,8 +268,7 @@ def from_dict(raw: dict, name: str, source: str, force: bool = False) -> Preset:
         data_seed=sw.get("data_seed", 0), train=_train_settings(source, raw.get("train", {})),
         arch=arch,
         evaluate=raw.get("evaluate", {}).get("enabled", True),
-        control=raw.get("control", {}).get("enabled", False),
-        control_video=raw.get("control", {}).get("video", True))
+        **_control(source, raw.get("control", {})))
     grid = math.prod(len(v) for v in (preset.tasks, preset.models, preset.n_train, preset.tau,
                                       preset.seeds))
     if grid > MAX_RUNS and not force:

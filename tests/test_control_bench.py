@@ -1,6 +1,7 @@
-"""The control benchmark (symoden_bench.closedloop.cells and .table): its results.json schema,
-the Wilson interval, refusals before any step, the model's error along the executed path, the report's
-video grid, and the command line."""
+"""The control benchmark (symoden_bench.closedloop.cells, .cellstore and .table): a cell's row,
+the Wilson interval, refusals before any step, the model's error along the executed path, cells as
+records of a results store (resume, damage, workers), the report's video grid, and the command
+line."""
 
 from __future__ import annotations
 
@@ -27,6 +28,8 @@ SHORT = dataclasses.replace(scenarios.SCENARIOS["pendulum-swingup-u2"], name="sh
 
 
 def _fake_run(root: Path, family: str, model, seed: int = 0) -> Path:
+    if not (root / "store.json").exists():
+        store.open_store(root)
     d = root / "runs" / f"pendulum-embed.{family}.s{seed}"
     d.mkdir(parents=True)
     cfg = dataclasses.asdict(TrainConfig(task="pendulum-embed", model=family, seed=seed))
@@ -123,162 +126,91 @@ def test_the_fully_actuated_models_are_found_after_the_store(tmp_path):
     assert not found["pendulum-embed", "symoden"].reference
 
 
-def test_command_line_writes_results_and_report(tmp_path, capsys):
+def _cells(out) -> dict:
+    """The report's control cells of the store ``out``, by (scenario, family, controller)."""
+    got = json.loads((out / "report" / "results.json").read_text())["control_cells"]
+    return {(c["scenario"], c["family"], c["controller"]): c for c in got["cells"]}, got
+
+
+def test_command_line_writes_cells_into_a_store_and_its_report(tmp_path, capsys):
     results = tmp_path / "store"
-    _fake_run(results, "symoden", CHECKPOINT)
+    sym = _fake_run(results, "symoden", CHECKPOINT)
     _fake_run(results, "naive", models.build("naive", tasks.get("pendulum-embed"), hidden=(8,)))
     _fake_run(results, "unstructured", CHECKPOINT, seed=1)      # not seed 0: not a reference
     out = tmp_path / "out"
     rc = main(["control-bench", "--scenarios", "pendulum-swingup-u2", "--families", "truth",
                "symoden,naive,unstructured", "--controllers", "swingup-lqr", "--n", "2",
-               "--store", str(results), "--no-video", "--out", str(out)])
+               "--store", str(results), "--no-video", "--quiet", "--out", str(out)])
     assert rc == 0
-    rows = json.loads((out / "results.json").read_text())["rows"]
-    assert list(json.loads((out / "results.json").read_text())) == ["rows"]
-    assert [(r["family"], r["held"]) for r in rows] == [("truth", 2), ("symoden", 2)]
-    assert all(tuple(r) == cells.ROW_KEYS for r in rows)
-    assert rows[1]["model_run"].endswith("pendulum-embed.symoden.s0")
-    not_run = {c["family"]: c for c in json.loads((out / "cells.json").read_text())["not_run"]}
+    assert (out / "store.json").is_file()                # a results store, of two cell records
+    ids = sorted(d.name for d in (out / "runs").iterdir())
+    assert [i.rsplit(".", 1)[0] for i in ids] == ["pendulum-swingup-u2.symoden.swingup-lqr.n2",
+                                                  "pendulum-swingup-u2.truth.swingup-lqr.n2"]
+    cells_, got = _cells(out)
+    assert [(k[1], c["held"]) for k, c in cells_.items()] == [("truth", 2), ("symoden", 2)]
+    row = cells_["pendulum-swingup-u2", "symoden", "swingup-lqr"]
+    assert set(cells.ROW_KEYS) <= set(row) and row["model_run"].endswith("pendulum-embed.symoden.s0")
+    assert row["model"] == {"store": str(results.resolve()), "run": sym.name,
+                            "sha256": store.file_sha256(sym / "model.pt")}
+    assert row["commit"] is None or len(row["commit"]) == 40
+    not_run = {c["family"]: c for c in got["not_run"]}
     assert not_run["naive"]["why"] == "refused" and not_run["unstructured"]["why"] == "missing"
     err = capsys.readouterr().err
     assert "naive / swingup-lqr: refused" in err and "unstructured / swingup-lqr: missing" in err
-    report = (out / "report.md").read_text()
+    report = (out / "report" / "report.md").read_text()
     assert "| pendulum-swingup-u2 | symoden | swingup-lqr | 2/2 | 2/2 |" in report
-    assert (out / "success.png").stat().st_size > 0
+    assert (out / "report" / "control-success.png").stat().st_size > 0
     assert main(["control-bench", "--scenarios", "nope", "--out", str(out)]) == 1
-    # a second run apart, merged into one folder: rows together, one report
-    other = tmp_path / "other"
+    # the store grows by records: another selection adds its cell, the others are kept as they
+    # were, and the report shows the three
+    stamp = {i: (out / "runs" / i / "result.json").stat().st_mtime_ns for i in ids}
     assert main(["control-bench", "--scenarios", "pendulum-swingup-u2", "--families", "naive",
                  "--controllers", "mppi-lqr", "--n", "2", "--store", str(results), "--no-video",
-                 "--out", str(other)]) == 0
-    merged = table.merge([out, other], tmp_path / "merged")
-    assert [(r["family"], r["controller"]) for r in merged] == [       # in the table's order
-        ("truth", "swingup-lqr"), ("naive", "mppi-lqr"), ("symoden", "swingup-lqr")]
-    kept = json.loads((tmp_path / "merged" / "cells.json").read_text())
-    assert len(kept["cells"]) == 3 and {c["family"] for c in kept["not_run"]} == {
-        "naive", "unstructured"}
-    assert "| pendulum-swingup-u2 | naive | mppi-lqr | " in (
-        tmp_path / "merged" / "report.md").read_text()
-    # one figure of the scenario, drawn anew from the sources' traces with every cell
-    report = (tmp_path / "merged" / "report.md").read_text()
-    assert "(path-pendulum-swingup-u2.png)" in report and "-1.png" not in report
-    assert [t.key for t in cells.load_traces(tmp_path / "merged" / cells.TRACES)] == [
-        (r["scenario"], r["family"], r["controller"]) for r in merged]
-    # a dropped cell leaves no row; a cell in two sources is kept once, the last one's
-    kept = table.merge([out, other], tmp_path / "kept", drop=[(1, "pendulum-swingup-u2", "naive",
-                                                                "mppi-lqr")])
-    assert [r["family"] for r in kept] == ["truth", "symoden"]
-    assert len(table.merge([out, other, other], tmp_path / "twice")) == 3
-    # a folder without traces (written before they were kept): every source's figure of the
-    # scenario is kept under its own name, through a second merge too
-    (other / cells.TRACES).unlink()
-    first = tmp_path / "first"
-    table.merge([out, other], first)
-    third = tmp_path / "third"
-    shutil.copytree(out, third)
-    table.merge([first, third], first)                  # into one of its sources
-    figures = json.loads((first / "cells.json").read_text())["figures"]["pendulum-swingup-u2"]
-    assert figures == ["path-pendulum-swingup-u2.png", "path-pendulum-swingup-u2-1.png",
-                       "path-pendulum-swingup-u2-2.png"]
-    assert all((first / f).stat().st_size > 0 for f in figures)
-    assert sorted(f.name for f in first.glob("path-*.png")) == sorted(figures)
+                 "--quiet", "--out", str(out)]) == 0
+    assert {i: (out / "runs" / i / "result.json").stat().st_mtime_ns for i in ids} == stamp
+    assert list(_cells(out)[0]) == [                     # in the table's order
+        ("pendulum-swingup-u2", "truth", "swingup-lqr"),
+        ("pendulum-swingup-u2", "naive", "mppi-lqr"),
+        ("pendulum-swingup-u2", "symoden", "swingup-lqr")]
+    assert "| pendulum-swingup-u2 | naive | mppi-lqr | " in (out / "report" / "report.md").read_text()
 
 
-def test_a_merge_redraws_only_the_scenarios_whose_cells_changed(tmp_path, monkeypatch):
-    # a video grid takes minutes at the benchmark's size: merging cells of one scenario into
-    # the committed folder must leave the other scenarios' figures and videos as they are
-    other = dataclasses.replace(SHORT, name="short-2")
-    monkeypatch.setitem(scenarios.SCENARIOS, "short", SHORT)
-    monkeypatch.setitem(scenarios.SCENARIOS, "short-2", other)
-    kw = dict(families=["truth"], n=1, store=None)
-    a, b, c = (tmp_path / x for x in "abc")
-    table.run(["short"], controllers=["swingup-lqr"], out=a, **kw)
-    table.run(["short-2"], controllers=["swingup-lqr"], out=b, **kw)
-    table.run(["short"], controllers=["mppi-lqr"], out=c, **kw)
-    stamp = {f: (a / f).stat().st_mtime_ns for f in ("video-short.mp4", "path-short.png")}
-    table.merge([a, b], a)
-    assert {f: (a / f).stat().st_mtime_ns for f in stamp} == stamp      # untouched
-    videos = json.loads((a / "cells.json").read_text())["videos"]
-    assert videos == {"short": ["video-short.mp4"], "short-2": ["video-short-2.mp4"]}
-    assert (a / "video-short-2.mp4").stat().st_size > 0
-    # a new cell of "short": its video is drawn anew, one tile per cell
-    table.merge([a, c], a)
-    assert (a / "video-short.mp4").stat().st_mtime_ns != stamp["video-short.mp4"]
-    assert iio.imread(a / "video-short.mp4", index=None).shape[2] == 2 * bench_report.TILE[0]
-    assert {r["scenario"] for r in json.loads((a / "results.json").read_text())["rows"]} == {
-        "short", "short-2"}
-
-
-def test_traces_round_trip_and_a_damaged_file_is_one_line(tmp_path):
-    cell = cells.run_cell(SHORT, "truth", "swingup-lqr", n=2,
-                          support=cells.TrainingSupport("pendulum-embed"))
+def test_a_cell_record_holds_its_episodes_and_runs_in_a_worker_as_here(tmp_path):
+    from symoden_bench.closedloop import cellstore
+    spec = cellstore.spec_of(SHORT, "truth", "swingup-lqr", None, 2)
+    here = tmp_path / "here" / spec.id
+    result = cellstore.execute(spec.to_dict(), str(here), 1)
+    assert result["status"] == "finished" and store.run_problem(here) is None
+    cell = cellstore.read_cell(here)
+    alone = cells.run_cell(SHORT, "truth", "swingup-lqr", n=2,
+                           support=cells.TrainingSupport("pendulum-embed"))
+    for k in ("x", "u", "reached", "held", "returns"):
+        np.testing.assert_array_equal(getattr(cell.episodes, k), getattr(alone.episodes, k))
+    np.testing.assert_array_equal(cell.path["distance"], alone.path["distance"])
     t = cell.trace()
     assert t.x.shape == (21, 3) and t.err.shape == t.distance.shape == (20,)
-    path = cells.save_traces(tmp_path / cells.TRACES, [t, dataclasses.replace(
-        t, family="symoden", distance=None, support_radius=None)])
-    back = cells.load_traces(path)
-    assert [b.family for b in back] == ["truth", "symoden"] and back[1].distance is None
-    for f in ("x", "err", "distance"):
-        np.testing.assert_array_equal(getattr(back[0], f), getattr(t, f))
-    assert (back[0].dt, back[0].reached, back[0].support_radius) == (t.dt, t.reached,
-                                                                    t.support_radius)
-    path.write_bytes(path.read_bytes()[:100])
-    with pytest.raises(cells.BenchError, match="not a file of control-benchmark traces") as e:
-        cells.load_traces(path)
-    assert "\n" not in str(e.value)
-
-
-def test_cells_run_in_worker_processes_as_they_do_here(tmp_path):
+    # the same cells through the runner's pool of two workers: the same episodes
     kw = dict(scenarios=["pendulum-swingup-u2", "pendulum-swingup"], families=["truth"],
               controllers=["swingup-lqr", "energy-shaping"], n=2, video=False, store=None)
-    here = table.run(out=tmp_path / "here", **kw)
     pooled = table.run(out=tmp_path / "pooled", workers=2, **kw)
-
+    assert [r["scenario"] for r in pooled] == ["pendulum-swingup-u2", "pendulum-swingup"]
+    u2, = (tmp_path / "pooled" / "runs").glob("pendulum-swingup-u2.*")
+    full = dataclasses.replace(SHORT, name="pendulum-swingup-u2",
+                               options=scenarios.SCENARIOS["pendulum-swingup-u2"].options)
+    again = cells.run_cell(full, "truth", "swingup-lqr", n=2)
+    np.testing.assert_array_equal(cellstore.read_cell(u2).episodes.x, again.episodes.x)
+    # a cut record is named, set aside and run again; the same call again runs nothing
+    (u2 / "episodes.npz").write_bytes((u2 / "episodes.npz").read_bytes()[:100])
+    with pytest.raises(ValueError, match="not a readable control-benchmark cell"):
+        cellstore.read_cell(u2)
     def strip(rows):
         return [{k: v for k, v in r.items() if k != "ms_per_step"} for r in rows]
-    assert len(here) == 2 and strip(pooled) == strip(here)
-    for a, b in zip(*(cells.load_traces(tmp_path / d / cells.TRACES) for d in ("here", "pooled"))):
-        np.testing.assert_array_equal(a.x, b.x)
-
-
-def test_an_interrupted_benchmark_resumes_from_the_cells_it_finished(tmp_path, monkeypatch,
-                                                                    capsys):
-    kw = dict(scenarios=["pendulum-swingup-u2", "pendulum-swingup"], families=["truth"],
-              controllers=["swingup-lqr", "energy-shaping"], n=2, video=False, store=None)
-    whole = table.run(out=tmp_path / "whole", **kw)
-    run_cell, calls = table.run_cell, []
-
-    def interrupted(*a, **k):
-        calls.append(a[:3])
-        if len(calls) == 2:
-            raise KeyboardInterrupt                     # Ctrl-C during the second cell
-        return run_cell(*a, **k)
-    monkeypatch.setattr(table, "run_cell", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        table.run(out=tmp_path / "cut", **kw)
-    assert len(list((tmp_path / "cut" / table.PARTIAL).glob("*.npz"))) == 1
-    assert not (tmp_path / "cut" / "results.json").exists()
-    calls.clear()
-    resumed = table.run(out=tmp_path / "cut", **kw)     # the same call again
-    assert len(calls) == 1                              # only the cell not finished ran
-
-    def strip(rows):
-        return [{k: v for k, v in r.items() if k != "ms_per_step"} for r in rows]
-    assert strip(resumed) == strip(whole)
-    for a, b in zip(*(cells.load_traces(tmp_path / d / cells.TRACES) for d in ("whole", "cut"))):
-        np.testing.assert_array_equal(a.x, b.x)
-    assert not (tmp_path / "cut" / table.PARTIAL).exists()
-    # a damaged finished cell is run again, not trusted
-    monkeypatch.setattr(table, "run_cell", run_cell)
-    (tmp_path / "cut" / table.PARTIAL).mkdir()
-    job = (scenarios.SCENARIOS["pendulum-swingup"], "truth", "energy-shaping", None, 2, None)
-    (tmp_path / "cut" / table.PARTIAL / f"{table._digest(job)}.npz").write_bytes(b"not a zip")
-    capsys.readouterr()
-    assert strip(table.run(out=tmp_path / "cut", **kw)) == strip(whole)
-    warned = [line for line in capsys.readouterr().err.splitlines() if "damaged" in line]
-    assert len(warned) == 1 and "set aside as" in warned[0] and "run again" in warned[0]
-    aside = tmp_path / "cut" / table.PARTIAL / f"{table._digest(job)}.damaged"
-    assert aside.read_bytes() == b"not a zip"                # kept for a look, not trusted
+    assert strip(table.run(out=tmp_path / "pooled", workers=2, **kw)) == strip(pooled)
+    aside, = (tmp_path / "pooled" / "damaged").iterdir()
+    assert "episodes.npz does not match its SHA-256" in (aside / "damaged.txt").read_text()
+    stamp = (u2 / "result.json").stat().st_mtime_ns
+    table.run(out=tmp_path / "pooled", workers=2, **kw)
+    assert (u2 / "result.json").stat().st_mtime_ns == stamp
 
 
 def test_the_reference_models_are_found_from_any_folder_and_their_absence_is_one_line(

@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from symoden_bench import models, report, runner, score, store, sweep
-from symoden_bench.closedloop import ModelLacks, table
+from symoden_bench.closedloop import table
 from symoden_bench.train import TrainConfig, claim_run_folder, load_run, train
 
 ONE_RUN = ['sweep.tasks=["pendulum-qp"]', 'sweep.models=["naive"]', "train.epochs=2"]
@@ -88,15 +88,21 @@ def _bench_args(out):
                 controllers=["swingup-lqr"], out=out, n=1, video=False)
 
 
-def test_control_bench_refuses_to_replace_a_benchmark_of_other_cells(tmp_path):
+def test_control_bench_refuses_a_folder_that_is_not_a_results_store(tmp_path, capsys):
+    # e.g. a benchmark folder of the format before cells were records (results.json, cells.json)
     out = tmp_path / "control"
     out.mkdir()
     rows = [{"scenario": "acrobot-swingup", "family": "symoden", "controller": "swingup-lqr"}]
     (out / "results.json").write_text(json.dumps({"rows": rows}))
     before = _digest(out)
-    with pytest.raises(table.BenchError, match="1 cell.s. this run would drop .*acrobot-swingup"):
+    with pytest.raises(table.BenchError, match="exists and is not a symoden-bench results "
+                                               "folder .no store.json.; choose an empty or new"):
         table.run(**_bench_args(out))
     assert _digest(out) == before
+    from symoden_bench.cli import main
+    assert main(["control-bench", "--scenarios", "pendulum-swingup-u2", "--families", "truth",
+                 "--controllers", "swingup-lqr", "--n", "1", "--out", str(out)]) == 1
+    assert capsys.readouterr().err.count("\n") == 1 and _digest(out) == before
 
 
 def test_two_control_benchmarks_on_one_folder_the_second_is_refused(tmp_path):
@@ -104,27 +110,14 @@ def test_two_control_benchmarks_on_one_folder_the_second_is_refused(tmp_path):
     with runner.lock(out, "control benchmark"):
         with pytest.raises(store.StoreError, match="another control benchmark is running"):
             table.run(**_bench_args(out))
-    assert not (out / "results.json").exists()
+    assert not list((out / "runs").iterdir())
 
 
-def test_another_selection_keeps_an_interrupted_runs_cells(tmp_path):
-    out = tmp_path / "control"
-    (out / table.PARTIAL).mkdir(parents=True)
-    theirs = out / table.PARTIAL / "0123456789abcdef.npz"      # an interrupted run's cell
-    theirs.write_bytes(b"a cell that took 2000 s")
-    rows = table.run(**_bench_args(out))
-    assert [(r["family"], r["n"]) for r in rows] == [("truth", 1)]
-    assert theirs.read_bytes() == b"a cell that took 2000 s"
-    assert [p.name for p in (out / table.PARTIAL).iterdir()] == [theirs.name]
-
-
-def test_a_benchmark_whose_every_cell_is_refused_says_why(tmp_path, monkeypatch):
-    def refuse(s, fam, c, *rest):
-        return ModelLacks(f"{c} needs an energy, which the test's model does not give")
-    monkeypatch.setattr(table, "_cell", refuse)
-    with pytest.raises(table.BenchError, match="no cell ran, every one was refused: "
-                                               ".*needs an energy"):
-        table.run(**_bench_args(tmp_path / "control"))
+def test_a_benchmark_whose_every_cell_is_refused_says_why(tmp_path):
+    with pytest.raises(table.BenchError, match="nothing to run, every cell is refused or has no "
+                                               "model: .*needs energy, which the naive family"):
+        table.run(**{**_bench_args(tmp_path / "control"), "families": ["naive"]})
+    assert not (tmp_path / "control").exists()
 
 
 # --- 5. score --name: one entry per data seed, replaced only when asked -------------------------

@@ -96,10 +96,10 @@ def test_an_installed_family_is_listed_trained_reported_and_controlled(site, tmp
                "second_order", "--controllers", "mppi-lqr", "--n", "1", "--store", store,
                "--no-video", "--out", out], tmp_path, site)
     assert cb.returncode == 0, cb.stderr[-2000:]
-    rows = json.loads((out / "results.json").read_text())["rows"]
+    rows = json.loads((out / "report" / "results.json").read_text())["control_cells"]["cells"]
     assert [(r["family"], r["controller"], r["n"]) for r in rows] == [
         ("second_order", "mppi-lqr", 1)]
-    assert "second_order" in rows[0]["model_run"]
+    assert "second_order" in rows[0]["model_run"] and rows[0]["model"]["sha256"]
 
     assert _tree_digest() == before                         # not a line of the package changed
     assert "second_order" not in models.names()             # nor this environment

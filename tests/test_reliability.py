@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from symoden_bench import runner, sweep
-from symoden_bench.store import StoreError, run_problem
+from symoden_bench.store import StoreError, file_sha256, run_problem
 
 ONE_RUN = ['sweep.tasks=["pendulum-qp"]', 'sweep.models=["naive"]']
 
@@ -90,37 +90,43 @@ def test_ctrl_c_stops_the_control_benchmark_and_the_same_command_resumes_it(tmp_
     out = tmp_path / "ctl"
     cmd = [sys.executable, "-m", "symoden_bench", "control-bench", "--scenarios",
            "pendulum-swingup-u2", "cartpole-swingup", "acrobot-swingup", "--families", "truth",
-           "--controllers", "mppi-lqr", "--n", "10", "--workers", "2", "--no-video", "--store",
+           "--controllers", "mppi-lqr", "--n", "10", "--workers", "2", "--no-video", "--quiet",
+           "--store",
            str(tmp_path / "none"), "--out", str(out)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, env=env, start_new_session=True, preexec_fn=_default_sigint,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 180
-    # the pendulum's cell, the shortest, published (not the hidden file it is written to)
-    while not [f for f in out.glob(".cells/*.npz") if not f.name.startswith(".")]:
+    # the pendulum's cell, the shortest, done: its record's result.json (written last)
+    while not list(out.glob("runs/*/result.json")):
         if time.time() > deadline or proc.poll() is not None:
             os.killpg(proc.pid, signal.SIGKILL)
             pytest.fail(f"no cell finished: {proc.communicate()}")
         time.sleep(0.2)
     workers = _workers(proc.pid)
     assert workers
+    t0 = time.time()
     os.killpg(proc.pid, signal.SIGINT)                 # Ctrl-C, the others still running
     try:
         _, err = proc.communicate(timeout=30)
     finally:
         os.killpg(proc.pid, signal.SIGKILL) if proc.poll() is None else None
+    assert time.time() - t0 < 15, err
     assert proc.returncode == 130, (err, signal.getsignal(signal.SIGINT))
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and "resume with: symoden-bench control-bench" in lines[0], err
     assert not [k for k in workers if _alive(k)], (workers, err)
-    assert not (out / "results.json").exists()
+    done, = out.glob("runs/*/result.json")
+    assert done.parent.name.startswith("pendulum-swingup-u2.truth.mppi-lqr.n10.")
+    assert not (out / "report").exists()
+    kept = done.read_text()
     again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
-    assert "pendulum-swingup-u2 / truth / mppi-lqr: reached 10/10, held 10/10" in again.stdout
-    assert again.stdout.count("kept from an interrupted run") == 1, again.stdout
-    rows = json.loads((out / "results.json").read_text())["rows"]
-    assert [r["reached"] for r in rows] == [10, 10, 10]      # held: 10, 9 (cartpole), 10
-    assert not (out / ".cells").exists()
+    ran = [line for line in again.stdout.splitlines() if "/ truth / mppi-lqr: reached" in line]
+    assert len(ran) == 2 and not any("pendulum" in line for line in ran), again.stdout
+    assert done.read_text() == kept and len(list(out.glob("runs/*"))) == 3      # not redone
+    cells = json.loads((out / "report" / "results.json").read_text())["control_cells"]["cells"]
+    assert [c["reached"] for c in cells] == [10, 10, 10]      # held: 10, 9 (cartpole), 10
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
@@ -311,19 +317,32 @@ def test_a_bit_flipped_checkpoint_is_never_resumed(tmp_path):
     assert (d / "checkpoint-damaged.pt").read_bytes() == bytes(raw)     # kept, aside
 
 
-def test_a_truncated_model_with_control_is_set_aside_and_redone(tmp_path):
-    extra = ['sweep.tasks=["pendulum-embed"]', 'sweep.models=["symoden"]', "control.enabled=true",
-             "control.video=false"]
+def test_a_damaged_cell_or_model_is_set_aside_and_its_cell_redone(tmp_path):
+    # a preset's control cell is a record of the store like a run: a cut episodes.npz is named,
+    # set aside and the cell run again; a truncated model is retrained, and the cell then names
+    # the new model file's SHA-256
+    extra = ['sweep.tasks=["pendulum-embed"]', 'sweep.models=["symoden"]',
+             'control.scenarios=["pendulum-swingup"]', "control.n=2", "control.video=false"]
     preset, out, d = _one_run_store(tmp_path, extra)
-    (d / "control-pendulum-swingup.json").unlink()
+    cell, = [c for c in (out / "runs").iterdir() if c.name.startswith("pendulum-swingup.")]
+    before = json.loads((cell / "result.json").read_text())["row"]
+    (cell / "episodes.npz").write_bytes((cell / "episodes.npz").read_bytes()[:300])
+    s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)
+    assert s.complete and s.skipped == [d.name] and s.controlled == [cell.name]
+    assert "episodes.npz does not match its SHA-256" in _damaged(out)[cell.name]
+    assert json.loads((cell / "result.json").read_text())["row"] == {
+        **before, "ms_per_step": json.loads((cell / "result.json").read_text())["row"][
+            "ms_per_step"]}                              # the same episodes, run again
+    spec = json.loads((cell / "spec.json").read_text())["cell"]
+    assert spec["model"] == {"store": str(out.resolve()), "run": d.name,
+                             "sha256": file_sha256(d / "model.pt")}
     (d / "model.pt").write_bytes((d / "model.pt").read_bytes()[:200])
     s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)
-    assert s.complete and s.finished == [d.name] and s.controlled == [d.name]
+    assert s.complete and s.finished == [d.name]
     assert "model.pt" in _damaged(out)[d.name]
-    # a control summary cut short is redone, not taken as done
-    (d / "control-pendulum-swingup.json").write_text('{"succ')
-    assert runner.control_runs(preset.runs(), out, video=False, progress=False) == [d.name]
-    assert "success" in json.loads((d / "control-pendulum-swingup.json").read_text())
+    now, = s.controlled
+    assert json.loads((out / "runs" / now / "spec.json").read_text())["cell"]["model"][
+        "sha256"] == file_sha256(d / "model.pt")
 
 
 # --- one run per folder ------------------------------------------------------------------------

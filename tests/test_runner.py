@@ -10,9 +10,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from symoden_bench import report, runner, sweep
+from symoden_bench import report, runner, store, sweep
 from symoden_bench.store import StoreError, open_store
 from symoden_bench.train import TrainConfig, load_run
 
@@ -192,46 +193,37 @@ def test_one_sweep_at_a_time_per_store(tmp_path):
     assert s.complete and len(s.finished) == 2
 
 
-def test_a_control_section_drives_each_learned_model_once(tmp_path, monkeypatch):
-    """[control] enabled: after training, each run of a family with an energy and g on a task
-    with a paper scenario (here the pendulum swing-up) is driven in MuJoCo by its own
-    energy-shaping controller, its summary, plot and video written into its folder and shown by the report; a
-    family without V (naive) and a task without a scenario (pendulum-qp) get none; a second call
-    redoes nothing."""
+def test_a_control_section_scores_each_learned_model_as_a_cell_of_the_store(tmp_path):
+    """[control] scenarios: after training, each run of a family with an energy and g on a
+    scenario's task (here the paper's pendulum swing-up) is a control-benchmark cell of the
+    store under the scenario's default law; a family without V (naive) is refused, a task
+    without a scenario (pendulum-qp) has none; the report shows the cell, its figure and video
+    grid; a second call redoes nothing."""
     import imageio.v3 as iio
 
-    from symoden_bench.closedloop import record
+    from symoden_bench.closedloop import cells, cellstore
     preset = sweep.load("smoke", ['sweep.tasks=["pendulum-qp", "pendulum-embed"]',
-                                  'sweep.models=["symoden", "naive"]', "control.enabled=true"])
+                                  'sweep.models=["symoden", "naive"]',
+                                  'control.scenarios=["paper"]', "control.n=3"])
+    assert preset.control == ("pendulum-swingup", "cartpole-fa-upright", "acrobot-fa-upright")
     out = tmp_path / "store"
     s = runner.run_sweep(preset, out, workers=2, threads=1, progress=False)
-    assert s.complete
+    assert s.complete and len(s.finished) == 4
     sym = next((out / "runs").glob("pendulum-embed.symoden.*"))
-    assert s.controlled == [sym.name]
-    summary = json.loads((sym / "control-pendulum-swingup.json").read_text())
-    alone = record.summary(record.run_scenario("pendulum-swingup", model=load_run(sym).model))
-    assert summary == alone                        # the learned model's own controller
-    assert (sym / "control-pendulum-swingup.png").stat().st_size > 5000
-    assert len(iio.imread(sym / "pendulum-swingup.mp4")) == 201        # 200 steps of 0.05 s
-    for d in (out / "runs").iterdir():
-        if d != sym:
-            assert not list(d.glob("control-*")), d.name
+    cell, = s.controlled
+    assert cell.startswith("pendulum-swingup.symoden.energy-shaping.n3.")
+    got = cellstore.read_cell(out / "runs" / cell)
+    alone = cells.run_cell("pendulum-swingup", "symoden", "energy-shaping",
+                           load_run(sym).model, n=3)
+    np.testing.assert_array_equal(got.episodes.x, alone.episodes.x)   # its own default law
+    assert store.check(out, preset).complete          # cells are records, not extra runs
     again = runner.run_sweep(preset, out, workers=2, threads=1, progress=False)
-    assert again.controlled == [] and len(again.skipped) == again.total
+    assert again.controlled == [cell] and len(again.skipped) == again.total
     md = (report.write(out) / "report.md").read_text()
-    assert f"runs/{sym.name}/pendulum-swingup.mp4" in md
-    assert f"(../runs/{sym.name}/control-pendulum-swingup.png)" in md     # from store/report
-    # a controller that fails is recorded as a failure, and the pass goes on
-    (sym / "control-pendulum-swingup.json").unlink()
-
-    def diverging(name, model=None):
-        raise FloatingPointError("the controller gave a non-finite u = [nan] at step 3")
-    monkeypatch.setattr(record, "run_scenario", diverging)
-    assert runner.control_runs(preset.runs(), out, progress=False) == [sym.name]
-    failed = json.loads((sym / "control-pendulum-swingup.json").read_text())
-    assert failed == {"success": False,
-                      "error": "FloatingPointError: the controller gave a non-finite u = [nan] "
-                               "at step 3"}
+    assert "| pendulum-swingup | symoden | energy-shaping | " in md
+    assert "naive / energy-shaping: refused: energy-shaping needs" in md
+    frames = iio.imread(out / "report" / "video-pendulum-swingup.mp4", index=None)
+    assert len(frames) == 201                            # 200 steps of 0.05 s, one tile
 
 
 def test_a_runs_peak_memory_is_its_own_not_the_workers():

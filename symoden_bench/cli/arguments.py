@@ -102,6 +102,8 @@ def report(rp) -> None:
     rp.add_argument("--out", metavar="DIR", help="report folder (default: RESULTS_DIR/report)")
     rp.add_argument("--force", action="store_true",
                     help="write into a folder that holds files other than a report")
+    rp.add_argument("--no-video", action="store_true",
+                    help="no video grids of the store's control cells (they take a minute each)")
     rp.set_defaults(func=commands.report)
 
 
@@ -231,9 +233,11 @@ def control_bench(c) -> None:
                      "controller that can use it (energy swing-up + LQR catch, MPPI + LQR catch, "
                      "energy shaping), N seeded initial states per cell, the true model as the "
                      "ceiling; each cell counts the episodes that reached and that held the "
-                     "target. Writes DIR/results.json, DIR/cells.json and the report "
-                     "DIR/report.md; stopped, the same command resumes from the cells it "
-                     "finished.")
+                     "target. Each cell is a record of the results store DIR (created where "
+                     "new; a store of training runs takes cells too), naming its model run, the "
+                     "model file's SHA-256 and the code commit; then the store's report, "
+                     "DIR/report/report.md. Stopped, the same command resumes: the cells done "
+                     "are kept.")
     c.add_argument("--scenarios", nargs="+", metavar="NAME",
                    help=f"default: all of {', '.join(scenarios.SCENARIOS)}")
     c.add_argument("--families", nargs="+", metavar="FAMILY",
@@ -249,8 +253,12 @@ def control_bench(c) -> None:
                    help="run folders whose models replace the store's of their (task, family)")
     c.add_argument("--workers", type=_count(1), default=1, metavar="K",
                    help="cells run at once, one process and one thread each (default: 1)")
-    c.add_argument("--no-video", action="store_true", help="no video grid")
-    c.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    c.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local process pool (default) or Ray, as 'run'")
+    c.add_argument("--address", help="Ray cluster address (default: start Ray locally)")
+    c.add_argument("--no-video", action="store_true", help="no video grids in the report")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.add_argument("--out", required=True, metavar="DIR", help="the results store of the cells")
     c.set_defaults(func=commands.control_bench)
 
 

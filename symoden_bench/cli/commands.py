@@ -153,9 +153,11 @@ def control_bench(args) -> int:
             return table.command(scenarios=args.scenarios, families=args.families,
                                  controllers=args.controllers, out=args.out, n=args.n,
                                  store=args.store, runs=args.runs or (),
-                                 video=not args.no_video, workers=args.workers)
+                                 video=not args.no_video, workers=args.workers,
+                                 backend=args.backend, address=args.address,
+                                 progress=not args.quiet)
         except KeyboardInterrupt:
-            return _interrupted(f"the finished cells are kept in {Path(args.out) / table.PARTIAL}")
+            return _interrupted(f"the finished cells are kept in the store {args.out}")
 
 
 def sac(args) -> int:
@@ -233,7 +235,9 @@ def run(args) -> int:
             return _interrupted(f"finished runs and checkpoints are kept in {out}")
     print(f"{preset.name}: {len(summary.finished)} finished, {len(summary.skipped)} already done, "
           f"{len(summary.diverged)} diverged, {len(summary.failed)} failed, "
-          f"{len(summary.unfinished)} unfinished, in {summary.wall_s:.0f} s")
+          f"{len(summary.unfinished)} unfinished"
+          + (f", {len(summary.controlled)} control cells" if summary.controlled else "")
+          + f", in {summary.wall_s:.0f} s")
     if not args.no_report:
         path = report.write(out)
         print(f"report: {path / 'report.html'} (and report.md, results.csv, results.json)")
@@ -245,7 +249,7 @@ def run(args) -> int:
 
 def report(args) -> int:
     from symoden_bench import report
-    path = report.write(args.results, args.out, force=args.force)
+    path = report.write(args.results, args.out, force=args.force, video=not args.no_video)
     print(f"report: {path / 'report.html'} (and report.md, results.csv, results.json, figures/)")
     return 0
 

@@ -12,7 +12,8 @@ control benchmark.
 Modules: `scenarios` (the tagged registry), `model` (`ControlModel`: what a controller may ask
 of a model), the laws `shaping` (energy shaping), `swingup` (energy pumping and the LQR catch)
 and `mpc` (MPPI), `episode` (the closed loop), `record` (an episode's figure and video),
-`cells` and `table` (the benchmark's cells and its folder), `page` (its report). The success
+`cells` (a cell, and which cells to run), `cellstore` (a cell as a record of a results store),
+`table` (the benchmark in a store, the ``control-bench`` command), `page` (its report sections). The success
 rule is `symoden_bench.envs.success`. python-control is imported as ``import control as ct``.
 """
 
@@ -26,6 +27,9 @@ _EXPORTS = {
 """Public names and their modules, imported when first used: `scenarios` alone (for the command
 line's choices) imports neither torch nor MuJoCo."""
 
+CONTROLLER_NAMES = ("energy-shaping", "swingup-lqr", "mppi-lqr", "policy")
+"""Every controller's name (``policy``: a model-free family's own)."""
+
 
 def __getattr__(name):
     if name in _EXPORTS:
@@ -34,9 +38,9 @@ def __getattr__(name):
         return {"energy-shaping": __getattr__("EnergyShaping"),
                 "swingup-lqr": __getattr__("SwingUpLQR"), "mppi-lqr": __getattr__("MPPICatch")}
     if name in ("scenarios", "episode", "model", "mpc", "shaping", "swingup", "record", "cells",
-                "table", "page"):
+                "cellstore", "table", "page"):
         return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["CONTROLLERS", *_EXPORTS, "scenarios"]
+__all__ = ["CONTROLLERS", "CONTROLLER_NAMES", *_EXPORTS, "scenarios"]

@@ -18,29 +18,30 @@ Models: the seed-0 run of each (task, family) in a results store (the paper-sett
 ``docs/results/paper`` by default), the fully-actuated tasks' in ``docs/results/control-models``
 (`FULLY_ACTUATED_MODELS`), or run folders given explicitly; a cell whose model is absent is
 reported missing, one whose family lacks what the controller needs is refused (one line, before
-any step). The benchmark's folder, its resume and its merge: `symoden_bench.closedloop.table`.
+any step). A cell as a record of a results store: `symoden_bench.closedloop.cellstore`; the
+benchmark in a store: `symoden_bench.closedloop.table`.
 """
 
 from __future__ import annotations
 
-import json
 import math
+import sys
 import time
-import zipfile
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from symoden_bench import models
 from symoden_bench import store as _store
 from symoden_bench import tasks as _tasks
 from symoden_bench.closedloop import CONTROLLERS
 from symoden_bench.closedloop.episode import Episodes, run_episodes
-from symoden_bench.closedloop.model import ControlModel, ModelLacks, TaskMismatch
+from symoden_bench.closedloop.model import (ControlModel, ModelLacks, TaskMismatch,
+                                            capabilities_of)
 from symoden_bench.closedloop.mpc import MPPICatch
 from symoden_bench.closedloop.scenarios import SCENARIOS, Scenario
-from symoden_bench.envs.success import RULE as SUCCESS_RULE
 from symoden_bench.solvers import rk4_step
 
 N_DEFAULT = 20
@@ -165,6 +166,88 @@ def find_models(store=REFERENCE_STORE, runs=(), fully_actuated=FULLY_ACTUATED_MO
     return found
 
 
+# --- which cells ---------------------------------------------------------------------------------
+def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE, runs=(), *,
+         fully_actuated=FULLY_ACTUATED_MODELS, sac=SAC_MODELS, default_controller=False):
+    """The cells to run, as (scenario, family, controller, ModelRun or None), and those that
+    cannot run, as dicts with ``why`` ('missing' or 'refused') and ``reason`` (one line each);
+    the models from `find_models`. Without ``controllers``, each scenario's (its default only,
+    with ``default_controller``). Unknown names raise BenchError."""
+    scenarios = list(scenarios or SCENARIOS)
+    try:       # any registered family, or 'module:Class', beside the default rows' FAMILIES
+        families = [f if f in ("truth", *MODEL_FREE) else models.resolve(f)
+                    for f in families or ()]
+    except models.FamilyError as e:
+        raise BenchError(str(e)) from None
+    for name, known, what in ((scenarios, SCENARIOS, "scenario"),
+                              (families, ("truth", *MODEL_FREE, *models.names()), "family"),
+                              (controllers or (), (*CONTROLLERS, *MODEL_FREE.values()),
+                               "controller")):
+        bad = [x for x in name if x not in known]
+        if bad:
+            raise BenchError(f"unknown {what}(s) {', '.join(map(repr, bad))}; known: "
+                             f"{', '.join(known)}")
+    found = find_models(store, runs, fully_actuated, sac)
+    if store == REFERENCE_STORE and not (committed(store) / "runs").is_dir():
+        print(f"note: the reference models ({REFERENCE_STORE}) are not in this installation "
+              f"(a wheel has no docs/results): give --store DIR or --runs RUN_DIR",
+              file=sys.stderr)
+    todo, skipped = [], []
+    for sname in scenarios:
+        s = SCENARIOS[sname]
+        fams = [f for f in (families or s.families or FAMILIES)
+                if s.families is None or f in s.families]
+        for f in families or ():
+            if f not in fams:
+                skipped.append({"scenario": sname, "family": f, "controller": "-",
+                                "why": "refused", "reason": f"scenario {sname} scores only "
+                                f"{', '.join(s.families)}"})
+        ctrls = [c for c in (controllers or s.controllers[:1 if default_controller else None])
+                 if c in s.controllers]
+        for fam in fams:
+            if fam in MODEL_FREE:
+                _model_free(s, fam, controllers, found, todo, skipped)
+                continue
+            mr = None if fam == "truth" else found.get((s.model_task, fam))
+            for c in ctrls:
+                cell = {"scenario": sname, "family": fam, "controller": c}
+                # a refusal is a property of the family, so it holds with or without a model
+                lacks = (set() if fam == "truth" else
+                         set(CONTROLLERS[c].needs) - capabilities_of(models.get(fam).exposes))
+                if lacks:
+                    skipped.append({**cell, "why": "refused", "reason":
+                                    f"{c} needs {' and '.join(sorted(lacks))}, which the "
+                                    f"{fam} family does not learn"})
+                elif fam != "truth" and mr is None:
+                    skipped.append({**cell, "why": "missing", "reason":
+                                    f"no finished seed-0 {fam} model of task {s.model_task} in "
+                                    f"{store}, {FULLY_ACTUATED_MODELS}"
+                                    + (" or the given runs" if runs else "")})
+                else:
+                    todo.append((s, fam, c, mr))
+    return todo, skipped
+
+
+def _model_free(s: Scenario, fam: str, controllers, found: dict, todo: list,
+                skipped: list) -> None:
+    """The cell of a model-free family on scenario ``s``: its policy, on a swing-up only."""
+    c = MODEL_FREE[fam]
+    if controllers and c not in controllers:
+        return
+    if "swingup" not in s.tags:
+        skipped.append({"scenario": s.name, "family": fam, "controller": c, "why": "refused",
+                        "reason": f"a {fam} policy is trained on the swing-up scenarios only"})
+        return
+    mr = found.get((s.name, fam))
+    if mr is None:
+        skipped.append({"scenario": s.name, "family": fam, "controller": c, "why": "missing",
+                        "reason": f"no finished {fam} policy of scenario {s.name} in "
+                                  f"{SAC_MODELS} (train one: symoden-bench sac --scenario "
+                                  f"{s.name} --out {SAC_MODELS}/{s.name})"})
+    else:
+        todo.append((s, fam, c, mr))
+
+
 def control_model(scenario: Scenario, family: str, model=None) -> ControlModel:
     """The ControlModel of a cell: the truth, or ``model`` (a trained family of the scenario's
     task; TaskMismatch, one line, for a model of another task)."""
@@ -277,9 +360,8 @@ class Trace:
     video tile show it: the recorded observations x (T + 1, obs_dim) at dt (s), whether it
     succeeded, the model's one-step path error err (T,) and the path's distance (T,) to the
     training data, whose edge is at support_radius (both None without a support); ``reached``:
-    whether that episode reached the target.
-    `save_traces` and `load_traces` keep them beside results.json (TRACES), so that `merge`
-    draws one figure and one video per scenario."""
+    whether that episode reached the target. Read from a cell's record
+    (`symoden_bench.closedloop.cellstore.trace`)."""
 
     scenario: str
     domain: str
@@ -295,38 +377,6 @@ class Trace:
     @property
     def key(self) -> tuple:
         return self.scenario, self.family, self.controller
-
-
-TRACES = "traces.npz"
-"""The file of a benchmark folder that holds its cells' traces."""
-_TRACE_ARRAYS = ("x", "err", "distance")
-
-
-def save_traces(path, traces) -> Path:
-    """Write ``traces`` (a list of Trace) to the npz file ``path``, atomically."""
-    from symoden_bench._io import atomic_path
-    arrays = {}
-    for i, t in enumerate(traces):
-        arrays[f"{i}.meta"] = np.array(json.dumps({f.name: getattr(t, f.name) for f in fields(t)
-                                                   if f.name not in _TRACE_ARRAYS}))
-        arrays.update({f"{i}.{k}": getattr(t, k) for k in _TRACE_ARRAYS
-                       if getattr(t, k) is not None})
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez_compressed(f, **arrays)
-    return Path(path)
-
-
-def load_traces(path) -> list[Trace]:
-    """The traces `save_traces` wrote to ``path``; BenchError (one line) for a file that is not
-    such an npz."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            n = len([k for k in z.files if k.endswith(".meta")])
-            return [Trace(**json.loads(str(z[f"{i}.meta"])),
-                          **{k: z[f"{i}.{k}"] for k in _TRACE_ARRAYS if f"{i}.{k}" in z.files})
-                    for i in range(n)]
-    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as e:
-        raise BenchError(f"{path}: not a file of control-benchmark traces ({e})") from None
 
 
 class _Unbuilt:

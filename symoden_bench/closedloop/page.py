@@ -1,5 +1,6 @@
-"""The control benchmark's report page: ``report.md`` (the table, what did not run and why),
-``success.png`` (success rates with their 95% Wilson intervals), ``path-SCENARIO.png`` (the
+"""The control benchmark's part of a store's report (`sections`, used by
+`symoden_bench.report`): the table of the store's cells, what did not run and why,
+``control-success.png`` (held and reached with 95% Wilson intervals), ``path-SCENARIO.png`` (the
 model's one-step prediction error along the executed path of initial state 0, and that path's
 distance to the training data) and ``video-SCENARIO.mp4`` (initial state 0, every cell's attempt
 side by side, one tile each)."""
@@ -28,23 +29,115 @@ def _fmt(x, spec=".3g") -> str:
         format(x, spec)
 
 
-def table(rows, extras) -> str:
-    """The markdown table of results.json's ``rows`` and cells.json's ``extras`` (one each)."""
-    head = ("| scenario | family | controller | reached | held | held 95% CI | mean return | "
-            "time to target (s) | peak \\|u\\| | effort | ms per step | "
-            "path error in / out of data | steps out of data |")
-    lines = [head, "|" + "---|" * 13]
-    for r, e in zip(rows, extras):
-        lines.append(
-            f"| {r['scenario']} | {r['family']} | {r['controller']} | {r['reached']}/{r['n']} "
-            f"| {r['held']}/{r['n']} | {r['held_ci'][0]:.2f}-{r['held_ci'][1]:.2f} | "
-            f"{_fmt(r['mean_return'], '.1f')} | "
-            f"{_fmt(r['median_time_to_target_s'])} | {_fmt(r['median_peak_abs_u'])} | "
-            f"{_fmt(r['median_effort'])} | {_fmt(r['ms_per_step'])} | "
+HEADERS = ("scenario", "family", "controller", "reached", "held", "held 95% CI", "mean return",
+           "time to target (s)", "peak |u|", "effort", "ms per step",
+           "path error in / out of data", "steps out of data", "commit")
+"""The columns of the control table."""
+
+
+def table_rows(cells) -> list[list[str]]:
+    """The control table's rows (HEADERS) of ``cells`` (`cellstore.collect`'s finished items)."""
+    out = []
+    for c in cells:
+        r, e = c["row"], c["extra"]
+        commit = ((c.get("provenance") or {}).get("code") or {}).get("git_commit") or "-"
+        out.append([
+            r["scenario"], r["family"], r["controller"], f"{r['reached']}/{r['n']}",
+            f"{r['held']}/{r['n']}", f"{r['held_ci'][0]:.2f}-{r['held_ci'][1]:.2f}",
+            _fmt(r["mean_return"], ".1f"), _fmt(r["median_time_to_target_s"]),
+            _fmt(r["median_peak_abs_u"]), _fmt(r["median_effort"]), _fmt(r["ms_per_step"]),
             f"{_fmt(e.get('median_path_error_inside'), '.2g')} / "
-            f"{_fmt(e.get('median_path_error_outside'), '.2g')} | "
-            f"{_fmt(100 * e['outside_fraction'], '.0f') if 'outside_fraction' in e else '-'}% |")
-    return "\n".join(lines)
+            f"{_fmt(e.get('median_path_error_outside'), '.2g')}",
+            f"{_fmt(100 * e['outside_fraction'], '.0f')}%" if "outside_fraction" in e else "-",
+            commit[:10]])
+    return out
+
+
+def _order(key) -> tuple:
+    from symoden_bench.closedloop import CONTROLLER_NAMES
+    from symoden_bench.closedloop.cells import FAMILIES
+    from symoden_bench.closedloop.scenarios import SCENARIOS
+    order = {k: i for i, k in enumerate([*SCENARIOS, *FAMILIES, *CONTROLLER_NAMES])}
+    return tuple((order.get(k, len(order)), str(k)) for k in key)
+
+
+def not_run(store, keys) -> list[dict]:
+    """The cells the store's control sweeps could not run (missing model, refused), once each
+    (a refusal over a missing model), leaving out those with a finished cell (``keys``)."""
+    from symoden_bench import store as _store
+    kept = {}
+    for sw in _store.info(store).get("sweeps", []):
+        for c in sw.get("not_run", []):
+            key = (c.get("scenario"), c.get("family"), c.get("controller"))
+            if key not in keys and (key not in kept or c.get("why") == "refused"):
+                kept[key] = c
+    return [kept[k] for k in sorted(kept, key=_order)]
+
+
+def sections(store, out, video: bool = True) -> tuple[list, dict]:
+    """The report's control sections for the cells of ``store`` (none: ([], {})), their figures
+    and video grids written into the report folder ``out``: ``control-success.png``,
+    ``path-SCENARIO.png`` and ``video-SCENARIO.mp4``. Returns (sections, what results.json
+    keeps: ``cells`` (per current cell: id, commit, row and measures), ``not_run``, ``others``
+    (failed, damaged or superseded records); and ``_provenance``, each current cell's, for the
+    report's provenance section)."""
+    import os
+
+    from symoden_bench.closedloop import cellstore
+    from symoden_bench.envs.success import RULE
+
+    store, out = Path(store), Path(out)
+    items = cellstore.collect(store)
+    if not items:
+        return [], {}
+    current = sorted((i for i in items if i["current"]), key=lambda i: _order(i["key"]))
+    others = [i for i in items if not i["current"]]
+    skipped = not_run(store, {i["key"] for i in current})
+    parts = [("h2", "Control benchmark"),
+             ("p", f"Each cell: one (scenario, family, controller), a record of this store "
+                   f"(runs/<cell id>) naming its model run, that file's SHA-256 and the code "
+                   f"commit. Success: {RULE}. Medians over the episodes that "
+                   f"reached the target. ms per step: the controller's wall time per control "
+                   f"step, the batch's call shared among its episodes. Path error: the model's "
+                   f"one-step (dt) prediction from each executed state under the applied u "
+                   f"against the true next state (squared error summed over the observation), "
+                   f"median over the steps inside and outside the training data.")]
+    data = {"cells": [{"id": i["id"], "commit": ((i["provenance"] or {}).get("code") or {}).get(
+        "git_commit"), "model": i["spec"].get("model"), **i["row"], "extra": i["extra"]}
+        for i in current], "not_run": skipped,
+        "_provenance": [i["provenance"] for i in current],
+        "others": [{k: i[k] for k in ("id", "status", "reason")} |
+                   {"superseded": i["status"] == "finished"} for i in others]}
+    if current:
+        out.mkdir(parents=True, exist_ok=True)
+        parts.append(("table", (list(HEADERS), table_rows(current), None)))
+        parts.append(("figure", ("Held (dark, with its 95% Wilson interval) and reached (light) "
+                                 "per cell", success_figure([i["row"] for i in current],
+                                                            out / "control-success.png"))))
+    if skipped:
+        parts += [("p", "Not run:"), ("ul", [f"{c['scenario']} / {c['family']} / "
+                                             f"{c['controller']}: {c['why']}: {c['reason']}"
+                                             for c in skipped])]
+    if others:
+        parts += [("p", "Other records (not in the table):"), ("ul", [
+            f"{i['id']}: " + ("superseded by a later cell of the same key" if i["status"] ==
+                              "finished" else f"{i['status']}: {i['reason']}") for i in others])]
+    traces = [t for t in (cellstore.trace(store, i) for i in current) if t is not None]
+    figures, videos = assets(out, traces, video=video)
+    abouts = {i["key"][0]: i["spec"]["settings"].get("about", "") for i in current}
+    for name in figures:
+        parts += [("h2", f"Control: {name}"), ("p", abouts.get(name, "") + "."),
+                  ("figure", (f"{name}: the model's one-step error along the executed path of "
+                              f"initial state 0, and that path's distance to the training data",
+                              out / figures[name][0]))]
+        v = videos[name][0]
+        if v.endswith(".mp4"):
+            parts += [("p", f"[Video: {name}, initial state 0, every cell's attempt]({v})"),
+                      ("video", ({"scenario": name, "run": "every cell, initial state 0"},
+                                 os.path.relpath(out / v, store)))]
+        else:
+            parts.append(("p", f"(video {v})"))
+    return parts, data
 
 
 def assets(out, traces, video: bool = True) -> tuple[dict, dict]:
@@ -64,40 +157,6 @@ def assets(out, traces, video: bool = True) -> tuple[dict, dict]:
             except RenderError as e:
                 videos[name] = [f"no video: {e}"]
     return figures, videos
-
-
-def page(out, results: dict, cells: dict) -> Path:
-    """Write ``out``/report.md and success.png from results.json's and cells.json's contents
-    (the figures and videos already in ``out``); returns report.md's path."""
-    rows, extras = results["rows"], cells["cells"]
-    out = Path(out)
-    success_figure(rows, out / "success.png")
-    parts = ["# Control benchmark", "",
-             f"Success: {cells['success_rule']}. Each cell: initial states from seeds "
-             f"0 ... {cells['n'] - 1}. Medians over the successful episodes. ms per step: "
-             "the controller's wall time per control step, the batch's call shared among its "
-             "episodes. Path error: the model's one-step (dt) prediction from each executed "
-             "state under the applied u against the true next state (squared error summed over "
-             "the observation), median over the steps inside and outside the training data "
-             "(`TrainingSupport`).", "", table(rows, extras), "", "![success rates](success.png)",
-             ""]
-    if cells["not_run"]:
-        parts += ["Not run:", ""] + [f"- {s['scenario']} / {s['family']} / {s['controller']}: "
-                                     f"{s['why']}: {s['reason']}" for s in cells["not_run"]]
-        parts += [""]
-    for name, sc in cells["scenarios"].items():
-        parts += [f"## {name}", "", sc["about"] + ".", ""]
-        figures = cells.get("figures", {}).get(name, [f"path-{name}.png"])
-        for f in [figures] if isinstance(figures, str) else figures:
-            parts += [f"![prediction error along the path]({f})", ""]
-        videos = cells.get("videos", {}).get(name, "")
-        for v in [videos] if isinstance(videos, str) else videos:
-            parts += [f"[Video: initial state 0, every attempt]({v})" if v.endswith(".mp4")
-                      else f"(video {v})", ""]
-    path = out / "report.md"
-    with atomic_path(path) as tmp:
-        Path(tmp).write_text("\n".join(parts))
-    return path
 
 
 def success_figure(rows, path) -> Path:
