@@ -193,7 +193,7 @@ def test_a_cell_record_holds_its_episodes_and_runs_in_a_worker_as_here(tmp_path)
     kw = dict(scenarios=["pendulum-swingup-u2", "pendulum-swingup"], families=["truth"],
               controllers=["swingup-lqr", "energy-shaping"], n=2, video=False, store=None)
     pooled = table.run(out=tmp_path / "pooled", workers=2, **kw)
-    assert [r["scenario"] for r in pooled] == ["pendulum-swingup-u2", "pendulum-swingup"]
+    assert [r["scenario"] for r in pooled] == ["pendulum-swingup", "pendulum-swingup-u2"]  # in order
     u2, = (tmp_path / "pooled" / "runs").glob("pendulum-swingup-u2.*")
     full = dataclasses.replace(SHORT, name="pendulum-swingup-u2",
                                options=scenarios.SCENARIOS["pendulum-swingup-u2"].options)
@@ -225,3 +225,20 @@ def test_the_reference_models_are_found_from_any_folder_and_their_absence_is_one
     err = capsys.readouterr().err
     assert todo == [] and skipped[0]["why"] == "missing"
     assert err.count("\n") == 1 and "are not in this installation" in err
+
+
+def test_a_robustness_scenario_runs_each_familys_best_nominal_controller(tmp_path, capsys):
+    # on the nominal pendulum swing-up the truth's two controllers both hold; swing-up + LQR is
+    # the faster, so the pushed and shifted plants run it alone
+    out, kw = tmp_path / "ctl", dict(families=["truth"], n=2, video=False, store=None)
+    nominal = table.run(["pendulum-swingup-u2"], out=out, **kw)
+    fastest = min(nominal, key=lambda r: r["median_time_to_target_s"])["controller"]
+    assert {r["controller"] for r in nominal} == {"swingup-lqr", "mppi-lqr"}
+    assert table.best_controllers(out)["pendulum-swingup-u2-push", "truth"] == fastest
+    rows = table.run(["push", "plant-shift"], out=out, **kw)        # tags name scenarios too
+    assert [(r["scenario"], r["controller"]) for r in rows if "-u2-" in r["scenario"]] == [
+        ("pendulum-swingup-u2-plant0.8", fastest), ("pendulum-swingup-u2-plant1.2", fastest),
+        ("pendulum-swingup-u2-push", fastest)]
+    # the cartpole and acrobot have no nominal cell in this store: every controller of theirs
+    assert {r["controller"] for r in rows if r["scenario"].startswith("acrobot")} == {
+        "swingup-lqr", "mppi-lqr"}

@@ -318,7 +318,8 @@ def test_load_takes_task_and_environment_kwargs_as_suite_load():
     assert default.task.n_steps == 500 and default.action_spec().maximum.tolist() == [10.0]
     assert not np.array_equal(_x(default.reset().observation), runs[0][0])
     assert envs.task_options("cartpole", "swingup") == ("u_max", "cart_limit", "init_noise",
-                                                        "q0", "v0", "random")
+                                                        "q0", "v0", "random", "plant_scale",
+                                                        "push")
     assert set(envs.options("cartpole", "swingup")) == {
         *envs.task_options("cartpole", "swingup"), *envs.ENVIRONMENT_OPTIONS}
 
@@ -377,7 +378,7 @@ def test_visualize_reward_colours_the_moving_parts_by_the_reward(domain, task):
     (("pendulum", "swingup"), {"random": 1.5}, r"random must be None, an int seed >= 0"),
     (("pendulum", "swingup"), {"task_kwargs": {"time_limit": 4.0}},
      r"^unknown task option\(s\) 'time_limit' for pendulum swingup \('time_limit': environment "
-     r"option\); known task options: u_max, init_noise, q0, v0, random$"),
+     r"option\); known task options: u_max, init_noise, q0, v0, random, plant_scale, push$"),
     (("pendulum", "swingup"), {"environment_kwargs": {"u_max": 2.0, "n_sub_steps": 2}},
      r"^unknown environment option\(s\) 'n_sub_steps', 'u_max' for pendulum swingup \('u_max': "
      r"task option\); known environment options: time_limit, flat_observation$"),
@@ -762,3 +763,70 @@ def test_envs_load_the_mjcf_inside_an_installed_package(tmp_path):
     assert out.returncode == 0, out.stderr
     paths = [Path(p) for p in out.stdout.split()]
     assert paths == [site / "symoden_bench" / "mjcf" / f"{d}.xml" for d, _ in envs.ALL_TASKS]
+
+
+# --- control under model error: a shifted plant, a push -------------------------------------------
+
+@pytest.mark.parametrize("system", ["pendulum", "cartpole", "acrobot"])
+def test_a_shifted_plant_scales_inertia_and_gravity_as_mass_times_length_powers(system):
+    # every mass and length times s: M_ij(q) goes as s^(1 + a_i + a_j) and the gravity torque
+    # g_i(q) as s^(1 + a_i), a = 1 for a hinge (an m L^2 or m g L term), 0 for a slide (m, m g)
+    import mujoco
+
+    from symoden_bench.envs._base import Physics
+    s = 1.2
+    nominal, shifted = Physics.of_system(system), Physics.of_system(system)
+    shifted.scale_plant(s)
+    a = np.array([0 if t == mujoco.mjtJoint.mjJNT_SLIDE else 1
+                  for t in nominal.model.jnt_type], dtype=float)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        q = rng.uniform(-3, 3, nominal.model.nq)
+        M, g = [], []
+        for p in (nominal, shifted):
+            p.data.qpos[:], p.data.qvel[:] = q, 0.0
+            p.forward()
+            full = np.zeros((p.model.nv, p.model.nv))
+            mujoco.mj_fullM(p.model.ptr, p.data.ptr, full)
+            M.append(full)
+            g.append(p.data.qfrc_bias.copy())
+        np.testing.assert_allclose(M[1], M[0] * s ** (1 + a[:, None] + a[None, :]), rtol=1e-12,
+                                   atol=1e-14)
+        np.testing.assert_allclose(g[1], g[0] * s ** (1 + a), rtol=1e-12, atol=1e-12)
+    # the analytic system, the truth the models are scored against, keeps the nominal plant
+    np.testing.assert_array_equal(systems.load(system).model.body_mass, nominal.model.body_mass)
+
+
+@pytest.mark.parametrize("domain, impulse", [("pendulum", 1.0), ("cartpole", 0.25),
+                                             ("acrobot", 0.25)])
+def test_a_push_is_the_limit_of_a_short_hard_force_on_the_last_body(domain, impulse):
+    # v += M^-1 J_c^T p, against MuJoCo integrating the force p / h on the last body's centre of
+    # mass (xfrc_applied) for one step of h = 1e-6 s from the same state
+    import mujoco
+
+    from symoden_bench.envs._base import Physics
+    kicked, hard = Physics.of_system(domain), Physics.of_system(domain)
+    q = np.random.default_rng(1).uniform(-2, 2, kicked.model.nq)
+    for p in (kicked, hard):
+        p.data.qpos[:], p.data.qvel[:] = q, 0.3
+        p.forward()
+    v0 = kicked.data.qvel.copy()
+    kicked.push(impulse)
+    h = 1e-6
+    hard.model.opt.timestep = h
+    hard.data.xfrc_applied[hard.model.nbody - 1, 0] = impulse / h
+    mujoco.mj_step(hard.model.ptr, hard.data.ptr)
+    dv = kicked.data.qvel - v0
+    assert np.linalg.norm(dv) > 0.05
+    np.testing.assert_allclose(hard.data.qvel - v0, dv, rtol=1e-4, atol=1e-5)
+
+
+def test_the_push_comes_at_the_episodes_midpoint_and_only_then():
+    env = envs.load("pendulum", "swingup", init_noise=0.0, time_limit=1.0, push=1.0)
+    env.reset()
+    speeds = [abs(float(env.step(np.zeros(1)).observation["velocity"][0])) for _ in range(20)]
+    assert speeds[:10] == [0.0] * 10 and speeds[10] > 1.0       # hanging at rest, then kicked
+    # a uniform rod about its end: p at the centre (0.5 m) gives 0.5 p / (1/3) = 1.5 p rad/s
+    assert speeds[10] == pytest.approx(1.5, rel=0.05)
+    with pytest.raises(ValueError, match="plant_scale must be"):
+        envs.load("pendulum", "swingup", plant_scale=0.0)

@@ -334,7 +334,7 @@ def test_a_damaged_cell_or_model_is_set_aside_and_its_cell_redone(tmp_path):
         **before, "ms_per_step": json.loads((cell / "result.json").read_text())["row"][
             "ms_per_step"]}                              # the same episodes, run again
     spec = json.loads((cell / "spec.json").read_text())["cell"]
-    assert spec["model"] == {"store": str(out.resolve()), "run": d.name,
+    assert spec["model"] == {"store": ".", "run": d.name,        # its own store: it moves with it
                              "sha256": file_sha256(d / "model.pt")}
     (d / "model.pt").write_bytes((d / "model.pt").read_bytes()[:200])
     s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)

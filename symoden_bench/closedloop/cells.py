@@ -64,10 +64,13 @@ MPC_DTYPE = torch.float32
 """The MPC rollouts' dtype, for every family (the truth too): float32 costs a learned SymODEN 0.63
 of float64's time per control step (17.5 against 27.8 s at 256 samples, 20 states)."""
 
-FAMILIES = ("truth", "naive", "geometric", "unstructured", "symoden", "hnn", "sac")
-"""The families of the default rows (``truth``: the analytic model; ``sac``: the model-free
+FAMILIES = ("truth", "naive", "geometric", "unstructured", "symoden", "hnn", "dissipative",
+            "lnn", "delan", "sac")
+"""The families of the default rows, in the table's order (``truth``: the analytic model;
+``dissipative``, ``lnn``, ``delan``: the field's families, issue 24; ``sac``: the model-free
 reference, `symoden_bench.closedloop.sac`); ``families=`` takes any registered family or
-'module:Class'."""
+'module:Class'. HNN learns no input map g, so every controller refuses it (it is listed as
+refused, with the reason)."""
 
 SAC_MODELS = "docs/results/sac"
 """SAC folders, one per swing-up scenario (``SAC_MODELS/<scenario>``), trained with
@@ -168,12 +171,18 @@ def find_models(store=REFERENCE_STORE, runs=(), fully_actuated=FULLY_ACTUATED_MO
 
 # --- which cells ---------------------------------------------------------------------------------
 def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE, runs=(), *,
-         fully_actuated=FULLY_ACTUATED_MODELS, sac=SAC_MODELS, default_controller=False):
+         fully_actuated=FULLY_ACTUATED_MODELS, sac=SAC_MODELS, default_controller=False,
+         chosen=None):
     """The cells to run, as (scenario, family, controller, ModelRun or None), and those that
     cannot run, as dicts with ``why`` ('missing' or 'refused') and ``reason`` (one line each);
-    the models from `find_models`. Without ``controllers``, each scenario's (its default only,
-    with ``default_controller``). Unknown names raise BenchError."""
-    scenarios = list(scenarios or SCENARIOS)
+    the models from `find_models`. ``scenarios``: names or tags (default: every scenario).
+    Without ``controllers``, each scenario's (its default only, with ``default_controller``;
+    for (scenario, family) in ``chosen``, that one controller). Unknown names raise BenchError."""
+    from symoden_bench.closedloop.scenarios import tagged
+    scenarios = list(dict.fromkeys(
+        n for name in (scenarios or SCENARIOS)
+        for n in ([name] if name in SCENARIOS or not tagged(name) else tagged(name))))
+    chosen = {} if controllers else (chosen or {})
     try:       # any registered family, or 'module:Class', beside the default rows' FAMILIES
         families = [f if f in ("truth", *MODEL_FREE) else models.resolve(f)
                     for f in families or ()]
@@ -209,7 +218,7 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
                 _model_free(s, fam, controllers, found, todo, skipped)
                 continue
             mr = None if fam == "truth" else found.get((s.model_task, fam))
-            for c in ctrls:
+            for c in ([chosen[sname, fam]] if (sname, fam) in chosen else ctrls):
                 cell = {"scenario": sname, "family": fam, "controller": c}
                 # a refusal is a property of the family, so it holds with or without a model
                 lacks = (set() if fam == "truth" else
@@ -230,20 +239,22 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
 
 def _model_free(s: Scenario, fam: str, controllers, found: dict, todo: list,
                 skipped: list) -> None:
-    """The cell of a model-free family on scenario ``s``: its policy, on a swing-up only."""
+    """The cell of a model-free family on scenario ``s``: its policy, on a swing-up (or a
+    robustness scenario of one: the nominal swing-up's policy) only."""
     c = MODEL_FREE[fam]
     if controllers and c not in controllers:
         return
-    if "swingup" not in s.tags:
+    base = s.nominal or s.name
+    if "swingup" not in SCENARIOS[base].tags:
         skipped.append({"scenario": s.name, "family": fam, "controller": c, "why": "refused",
                         "reason": f"a {fam} policy is trained on the swing-up scenarios only"})
         return
-    mr = found.get((s.name, fam))
+    mr = found.get((base, fam))
     if mr is None:
         skipped.append({"scenario": s.name, "family": fam, "controller": c, "why": "missing",
-                        "reason": f"no finished {fam} policy of scenario {s.name} in "
+                        "reason": f"no finished {fam} policy of scenario {base} in "
                                   f"{SAC_MODELS} (train one: symoden-bench sac --scenario "
-                                  f"{s.name} --out {SAC_MODELS}/{s.name})"})
+                                  f"{base} --out {SAC_MODELS}/{base})"})
     else:
         todo.append((s, fam, c, mr))
 

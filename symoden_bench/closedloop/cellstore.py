@@ -42,9 +42,11 @@ CELL_FILE, EPISODES_FILE = "cell.json", "episodes.npz"
 
 
 # --- a cell's spec ------------------------------------------------------------------------------
-def spec_of(s: Scenario, family: str, controller: str, mr: ModelRun | None, n: int) -> CellSpec:
-    """The `CellSpec` of a planned cell (`symoden_bench.closedloop.table.plan`): the scenario's
-    settings as the cell runs them, and the model's store, run and file hash."""
+def spec_of(s: Scenario, family: str, controller: str, mr: ModelRun | None, n: int,
+            home=None) -> CellSpec:
+    """The `CellSpec` of a planned cell (`symoden_bench.closedloop.cells.plan`): the scenario's
+    settings as the cell runs them, and the model's store, run and file hash; a model of the
+    store ``home`` that the cell is written to is named ``"."`` (the store moves with it)."""
     from symoden_bench.closedloop.mpc import SIZES
     settings = {"domain": s.domain, "env_task": s.env_task, "options": jsonable(s.options),
                 "law": jsonable(s.law), "tags": list(s.tags), "about": s.about,
@@ -55,8 +57,10 @@ def spec_of(s: Scenario, family: str, controller: str, mr: ModelRun | None, n: i
     model = None
     if mr is not None:
         st = mr.file.stat()
-        model = {"store": _label(_store.store_of_run(mr.path) or mr.path.parent),
-                 "run": mr.path.name, "sha256": _sha256(mr.file, st.st_size, st.st_mtime_ns)}
+        where = _store.store_of_run(mr.path) or mr.path.parent
+        same = home is not None and Path(where).resolve() == Path(home).resolve()
+        model = {"store": "." if same else _label(where), "run": mr.path.name,
+                 "sha256": _sha256(mr.file, st.st_size, st.st_mtime_ns)}
     return CellSpec(s.name, family, controller, n, settings, model)
 
 
@@ -68,7 +72,7 @@ def preset_cells(preset, out) -> tuple[list, list]:
                          fully_actuated=None, sac=None,
                          default_controller=not preset.control_controllers)
     todo = [(s, fam, c, mr) for s, fam, c, mr in todo if mr is not None]    # no truth rows
-    return [spec_of(s, fam, c, mr, preset.control_n) for s, fam, c, mr in todo], skipped
+    return [spec_of(s, fam, c, mr, preset.control_n, home=out) for s, fam, c, mr in todo], skipped
 
 
 def _label(folder: Path) -> str:
@@ -87,10 +91,11 @@ def _sha256(path: Path, size: int, mtime_ns: int) -> str:
     return _store.file_sha256(path)
 
 
-def model_folder(model: dict) -> Path:
+def model_folder(model: dict, home=None) -> Path:
     """The run folder of a cell's ``model`` entry: STORE/runs/RUN in a results store, else
-    STORE/RUN (a folder of training runs, or of SAC policies)."""
-    root = committed(model["store"])
+    STORE/RUN (a folder of training runs, or of SAC policies); STORE ``"."`` is ``home``, the
+    store of the cell."""
+    root = Path(home) if model["store"] == "." else committed(model["store"])
     d = root / "runs" / model["run"]
     return d if (root / "store.json").is_file() else root / model["run"]
 
@@ -108,10 +113,10 @@ _loaded: dict = {}
 """This process's models and training supports, loaded once for all the cells it runs."""
 
 
-def _model(c: CellSpec, task: str):
+def _model(c: CellSpec, task: str, home: Path):
     if c.model is None:
         return None
-    d = model_folder(c.model)
+    d = model_folder(c.model, home)
     mr = ModelRun(d, c.family, task, True)
     if not mr.file.is_file():
         raise FileNotFoundError(f"the cell's model {mr.file} is missing")
@@ -144,7 +149,7 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
         task = s.model_task
         if ("support", task) not in _loaded:
             _loaded["support", task] = TrainingSupport(task)
-        cell = run_cell(s, c.family, c.controller, _model(c, task), n=c.n,
+        cell = run_cell(s, c.family, c.controller, _model(c, task, run_dir.parent.parent), n=c.n,
                         model_run=None if c.model is None else
                         f"{c.model['store']}/{c.model['run']}", support=_loaded["support", task])
         cell.extra["reference_model"] = c.model is not None and c.model["store"].startswith(

@@ -53,12 +53,14 @@ def table_rows(cells) -> list[list[str]]:
     return out
 
 
-def _order(key) -> tuple:
+def order(key) -> tuple:
+    """The sort key of a cell's (scenario, family, controller) in the table: scenarios, families
+    and controllers in their registries' order, unknown names after, by name."""
     from symoden_bench.closedloop import CONTROLLER_NAMES
     from symoden_bench.closedloop.cells import FAMILIES
     from symoden_bench.closedloop.scenarios import SCENARIOS
-    order = {k: i for i, k in enumerate([*SCENARIOS, *FAMILIES, *CONTROLLER_NAMES])}
-    return tuple((order.get(k, len(order)), str(k)) for k in key)
+    rank = {k: i for i, k in enumerate([*SCENARIOS, *FAMILIES, *CONTROLLER_NAMES])}
+    return tuple((rank.get(k, len(rank)), str(k)) for k in key)
 
 
 def not_run(store, keys) -> list[dict]:
@@ -71,7 +73,7 @@ def not_run(store, keys) -> list[dict]:
             key = (c.get("scenario"), c.get("family"), c.get("controller"))
             if key not in keys and (key not in kept or c.get("why") == "refused"):
                 kept[key] = c
-    return [kept[k] for k in sorted(kept, key=_order)]
+    return [kept[k] for k in sorted(kept, key=order)]
 
 
 def sections(store, out, video: bool = True) -> tuple[list, dict]:
@@ -90,7 +92,7 @@ def sections(store, out, video: bool = True) -> tuple[list, dict]:
     items = cellstore.collect(store)
     if not items:
         return [], {}
-    current = sorted((i for i in items if i["current"]), key=lambda i: _order(i["key"]))
+    current = sorted((i for i in items if i["current"]), key=lambda i: order(i["key"]))
     others = [i for i in items if not i["current"]]
     skipped = not_run(store, {i["key"] for i in current})
     parts = [("h2", "Control benchmark"),

@@ -8,7 +8,10 @@ time_limit, q0, v0: the start before the environment's perturbation), the contro
 the true system's units (`symoden_bench.closedloop.shaping`).
 
 Tags: ``paper`` (the paper's own control demonstrations, energy shaping of a fully-actuated
-system), ``fully-actuated``, ``swingup`` (an underactuated swing-up under an actuator limit).
+system), ``fully-actuated``, ``swingup`` (an underactuated swing-up under an actuator limit),
+``robustness`` (a swing-up under model error: ``plant-shift``, every mass and length of the true
+plant scaled by 0.8 or 1.2, or ``push``, an impulse at the episode's midpoint; the models and
+controllers stay the nominal scenario's).
 """
 
 from __future__ import annotations
@@ -24,7 +27,8 @@ class Scenario:
     """One control scenario: ``domain`` and ``env_task`` of `symoden_bench.envs` with
     ``options`` (envs.load's), the ``controllers`` that apply (the first is the default), its
     ``tags``, the families scored (None: every family), the energy-shaping ``law`` and what it
-    is (``about``)."""
+    is (``about``); a robustness scenario names the ``nominal`` one whose plant or episode it
+    changes."""
 
     name: str
     domain: str
@@ -35,6 +39,7 @@ class Scenario:
     families: tuple | None = None
     law: dict = field(default_factory=dict)
     about: str = ""
+    nominal: str | None = None
 
     @property
     def model_task(self) -> str:
@@ -97,6 +102,32 @@ _define(Scenario(
 _define(Scenario(
     "acrobot-swingup", "acrobot", "swingup", {"u_max": 10.0}, SWINGUP, ("swingup",),
     about="from hanging, elbow torque |u| <= 10 N m, 20 s"))
+
+
+# Control under model error, from each swing-up (docs/control.md, "Robustness"). The pushes are
+# the largest of those tried (0.25, 0.5, 1 N s; the cartpole's 0.1, 0.25, 0.5) after which the
+# true model's swing-up + LQR still held 10/10 on the nominal plant: pendulum 1 N s (at the pole's
+# centre of mass: 1.5 rad/s), cartpole 0.25 N s, acrobot 0.25 N s.
+PUSH = {"pendulum-swingup-u2": 1.0, "cartpole-swingup": 0.25, "acrobot-swingup": 0.25}
+
+
+def _robustness(base: str) -> None:
+    """The plant-shift and push scenarios of the swing-up ``base``."""
+    s = SCENARIOS[base]
+    for k in (0.8, 1.2):
+        _define(Scenario(
+            f"{base}-plant{k}", s.domain, s.env_task, {**s.options, "plant_scale": k},
+            s.controllers, ("robustness", "plant-shift"), s.families, s.law,
+            f"{s.about}; the true plant's every mass and length scaled by {k}", base))
+    _define(Scenario(
+        f"{base}-push", s.domain, s.env_task, {**s.options, "push": PUSH[base]}, s.controllers,
+        ("robustness", "push"), s.families, s.law,
+        f"{s.about}; a horizontal impulse of {PUSH[base]} N s on the last body at the episode's "
+        f"midpoint", base))
+
+
+for _base in [n for n, sc in SCENARIOS.items() if "swingup" in sc.tags]:
+    _robustness(_base)
 
 
 def tagged(*tags: str) -> tuple[str, ...]:

@@ -34,12 +34,16 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise BenchError(f"--out {out} is a file, not a folder")
-    todo, skipped = plan(scenarios, families, controllers, store, runs)
+    todo, skipped = plan(scenarios, families, controllers, store, runs,
+                         chosen=best_controllers(out))
     if not todo:
         raise BenchError("nothing to run, every cell is refused or has no model: " + "; ".join(
             f"{c['scenario']}/{c['family']}/{c['controller']}: {c['reason']}" for c in skipped)
             if skipped else "nothing to run")
-    specs = [cellstore.spec_of(s, fam, c, mr, n) for s, fam, c, mr in todo]
+    # the longest cells first (MPC from a learned model replans every step), so that the last
+    # one to finish is short
+    todo.sort(key=lambda t: (t[2] != "mppi-lqr", t[1] == "truth"))
+    specs = [cellstore.spec_of(s, fam, c, mr, n, home=out) for s, fam, c, mr in todo]
     try:
         out = _store.open_store(out)
     except _store.StoreError as e:
@@ -56,11 +60,35 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
         print(f"  unfinished: {len(summary.unfinished)} cell(s) lost a worker; the same command "
               f"runs them again", file=sys.stderr)
     got = {c["id"]: c for c in cellstore.collect(out)}
-    rows = [got[s.id]["row"] for s in specs if got.get(s.id, {}).get("row")]
+    from symoden_bench.closedloop.page import order
+    rows = sorted((got[s.id]["row"] for s in specs if got.get(s.id, {}).get("row")),
+                  key=lambda r: order((r["scenario"], r["family"], r["controller"])))
     for s in specs:
         if got.get(s.id, {}).get("status") == "failed":
             print(f"  failed: {s.id}: {got[s.id]['reason']}", file=sys.stderr)
     return rows
+
+
+def best_controllers(out) -> dict:
+    """(robustness scenario, family) -> the family's best controller on the nominal scenario,
+    from the store ``out``'s current cells: the most held, then the most reached, then the
+    shortest median time to target. A family without a nominal cell there gets every
+    controller."""
+    from symoden_bench.closedloop import cellstore
+    from symoden_bench.closedloop.scenarios import SCENARIOS
+    if not (Path(out) / "store.json").is_file():
+        return {}
+    best = {}
+    for c in cellstore.collect(out):
+        if not c["current"]:
+            continue
+        r = c["row"]
+        rank = (r["held"], r["reached"], -(r["median_time_to_target_s"] or float("inf")))
+        key = (r["scenario"], r["family"])
+        if key not in best or rank > best[key][0]:
+            best[key] = (rank, r["controller"])
+    return {(name, fam): best[s.nominal, fam][1] for name, s in SCENARIOS.items()
+            if s.nominal for fam in {f for _, f in best} if (s.nominal, fam) in best}
 
 
 def _names(values) -> list | None:
@@ -76,7 +104,8 @@ def command(scenarios=None, families=None, controllers=None, out="control-bench"
             progress: bool = True) -> int:
     """``symoden-bench control-bench``: run, print one line per cell and per cell not run, and
     return the exit status (0; BenchError for a request that cannot run at all)."""
-    _, skipped = plan(_names(scenarios), _names(families), _names(controllers), store, runs)
+    _, skipped = plan(_names(scenarios), _names(families), _names(controllers), store, runs,
+                      chosen=best_controllers(out))
     rows = run(_names(scenarios), _names(families), _names(controllers), out, n=n, store=store,
                runs=runs, video=video, workers=workers, backend=backend, address=address,
                progress=progress)

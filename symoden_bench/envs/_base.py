@@ -14,6 +14,7 @@ from numbers import Real
 from pathlib import Path
 from typing import ClassVar
 
+import mujoco as mujoco_raw
 import numpy as np
 from dm_control import mujoco
 from dm_control.rl import control
@@ -39,6 +40,9 @@ UNBOUNDED = float(np.finfo(np.float32).max)
 number, as gymnasium's CartPole declares its velocities. Finite, so gymnasium's check_env does
 not warn of an infinite bound, and far beyond any state MuJoCo integrates (it resets a state with
 |v| > 1e10); nothing is clipped to it."""
+PLANT_LENGTHS = ("body_pos", "body_ipos", "geom_pos", "geom_size", "site_pos", "site_size",
+                 "jnt_pos", "cam_pos")
+"""The model's length fields that `Physics.scale_plant` scales."""
 REWARD_MATERIALS = ("link", "link2", "cart")
 """The MJCF materials (mjcf/scene.xml) that `visualize_reward` colours by the reward."""
 REWARD_RGBA = np.array([0.25, 0.85, 0.35, 1.0])
@@ -66,6 +70,32 @@ class Physics(mujoco.Physics):
     def state_qv(self) -> tuple[np.ndarray, np.ndarray]:
         """Copies of (q, v): generalised coordinates (nq,), rad or m, and velocities (nq,)."""
         return self.data.qpos.copy(), self.data.qvel.copy()
+
+    def scale_plant(self, s: float) -> None:
+        """Scale every mass and every length of the model by ``s``, in place: masses by s,
+        positions and sizes by s, rotational inertias by s^3 (they go as m L^2); gravity, the
+        actuators' gears, joint ranges and the task's limits stay. A shifted plant for control
+        under model error, from the same MJCF file."""
+        m = self.model
+        m.body_mass[:] *= s
+        m.body_subtreemass[:] *= s
+        m.body_inertia[:] *= s ** 3
+        for name in PLANT_LENGTHS:
+            getattr(m, name)[:] *= s
+        mujoco_raw.mj_setConst(m.ptr, self.data.ptr)
+        self.forward()
+
+    def push(self, impulse: float) -> None:
+        """Apply a horizontal impulse (N s, along world x) at the centre of mass of the last body
+        (the pole, or the acrobot's distal link): v += M(q)^-1 J_c(q)^T (impulse, 0, 0)."""
+        m, d = self.model.ptr, self.data.ptr
+        self.forward()
+        jac = np.zeros((3, m.nv))
+        mujoco_raw.mj_jacBodyCom(m, d, jac, None, m.nbody - 1)
+        M = np.zeros((m.nv, m.nv))
+        mujoco_raw.mj_fullM(m, d, M)
+        self.data.qvel[:] += np.linalg.solve(M, jac[0] * impulse)
+        self.forward()
 
 
 def _positive_finite(name: str, value) -> float:
@@ -100,7 +130,10 @@ class UprightTask(base.Task):
     |u| = u_max), each built on `dm_control.utils.rewards.tolerance`: 1 upright at rest, 0 hanging.
 
     Options: u_max (a number or one per actuator, > 0), init_noise (>= 0), q0 and v0 (nq,) the
-    unperturbed start (default q_start, at rest), random (None, an int seed or a RandomState).
+    unperturbed start (default q_start, at rest), random (None, an int seed or a RandomState);
+    for control under model error, plant_scale (> 0: every mass and length of the true plant
+    scaled by it, `Physics.scale_plant`; the observation and the reward stay the task's) and push
+    (N s: a horizontal impulse on the last body at the episode's midpoint, `Physics.push`).
 
     Success (`symoden_bench.envs.success`, the closed loop's rule): after every step, `reached`
     and `held` say whether the episode so far has been upright and still for HOLD_S at some time,
@@ -125,7 +158,7 @@ class UprightTask(base.Task):
     """m: the observation bound of a translational coordinate (none but the cart's has one)."""
 
     def __init__(self, *, u_max=None, init_noise: float = INIT_NOISE, q0=None, v0=None,
-                 random=None):
+                 random=None, plant_scale: float = 1.0, push: float = 0.0):
         if not (random is None or isinstance(random, np.random.RandomState) or (
                 isinstance(random, (int, np.integer)) and not isinstance(random, bool)
                 and random >= 0)):
@@ -152,8 +185,13 @@ class UprightTask(base.Task):
         self.init_noise = float(init_noise)
         self.q0 = _vector("q0", self.q_start if q0 is None else q0, nq)
         self.v0 = _vector("v0", np.zeros(nq) if v0 is None else v0, nq)
+        self.plant_scale = _positive_finite("plant_scale", plant_scale)
+        if isinstance(push, bool) or not isinstance(push, Real) or not math.isfinite(push):
+            raise ValueError(f"push must be a finite number (N s), got {push!r}")
+        self.push = float(push)
         self._clock: success.Clock | None = None
         self._broken = False
+        self._steps = 0
 
     # --- the suite's Task interface ------------------------------------------------------------
     def initialize_episode(self, physics: Physics) -> None:
@@ -165,6 +203,7 @@ class UprightTask(base.Task):
         super().initialize_episode(physics)     # dm_control's: after_step, colours the start
         self._clock = success.Clock(1, self.learning_task.dt)   # the start is not a sample
         self._broken = False
+        self._steps = 0
 
     def action_spec(self, physics: Physics) -> specs.BoundedArray:
         """u (nu,) float64 within +-u_max."""
@@ -182,6 +221,9 @@ class UprightTask(base.Task):
         if not np.all(np.isfinite(u)):
             raise ValueError(f"action has a non-finite entry: {u}")
         physics.set_control(np.clip(u, -self.u_max, self.u_max))
+        if self.push and self.n_steps is not None and self._steps == self.n_steps // 2:
+            physics.push(self.push)                      # at the episode's midpoint
+        self._steps += 1
 
     def after_step(self, physics: Physics) -> None:
         """Count the new state for the success rule; colour by the reward if asked
@@ -288,6 +330,8 @@ def environment(task_cls: type[UprightTask], *, time_limit: float | None = None,
     if not isinstance(flat_observation, bool):
         raise ValueError(f"flat_observation must be True or False, got {flat_observation!r}")
     physics = Physics.of_system(task.system)
+    if task.plant_scale != 1.0:
+        physics.scale_plant(task.plant_scale)
     task.time_limit, task.n_steps = time_limit, n_steps
     # dm_control ends an episode once step_count >= time_limit / control_timestep; n - 1/2 steps
     # ends it at exactly n steps whatever the rounding of n * dt / dt

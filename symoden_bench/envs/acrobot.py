@@ -42,20 +42,25 @@ class Upright(SwingUp):
 
 
 def swingup(*, u_max=None, time_limit=None, init_noise=INIT_NOISE, q0=None, v0=None,
-            random=None, flat_observation=False) -> control.Environment:
+            random=None, flat_observation=False, plant_scale=1.0,
+            push=0.0) -> control.Environment:
     """Acrobot swing-up. u_max: N m (default 10); time_limit: s (default 20); init_noise: the
     start's perturbation half-width (rad, rad/s); q0, v0: (2,) start; random: seed or
-    np.random.RandomState."""
+    np.random.RandomState; plant_scale, push: `UprightTask`'s (a shifted plant, an impulse at the
+    midpoint)."""
     return environment(SwingUp, time_limit=time_limit, flat_observation=flat_observation,
-                       u_max=u_max, init_noise=init_noise, q0=q0, v0=v0, random=random)
+                       u_max=u_max, init_noise=init_noise, q0=q0, v0=v0, random=random,
+                       plant_scale=plant_scale, push=push)
 
 
 def upright(*, u_max=None, time_limit=None, init_noise=INIT_NOISE, q0=None, v0=None,
-            random=None, flat_observation=False) -> control.Environment:
+            random=None, flat_observation=False, plant_scale=1.0,
+            push=0.0) -> control.Environment:
     """Fully-actuated acrobot to upright. u_max: (elbow, shoulder) N m (default (10, 40));
     time_limit: s (default 20); the other options as `swingup`'s."""
     return environment(Upright, time_limit=time_limit, flat_observation=flat_observation,
-                       u_max=u_max, init_noise=init_noise, q0=q0, v0=v0, random=random)
+                       u_max=u_max, init_noise=init_noise, q0=q0, v0=v0, random=random,
+                       plant_scale=plant_scale, push=push)
 
 
 TASKS = {"acrobot": {"swingup": swingup}, "acrobot-fa": {"upright": upright}}

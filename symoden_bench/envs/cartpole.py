@@ -73,22 +73,25 @@ class Upright(_Cart):
 
 
 def swingup(*, u_max=None, time_limit=None, cart_limit=CART_LIMIT, init_noise=INIT_NOISE, q0=None,
-            v0=None, random=None, flat_observation=False) -> control.Environment:
+            v0=None, random=None, flat_observation=False, plant_scale=1.0,
+            push=0.0) -> control.Environment:
     """Cartpole swing-up. u_max: N (default 10); time_limit: s (default 10); cart_limit: m
     (default 2.4); init_noise: the start's perturbation half-width (m, rad, per s); q0, v0: (2,)
-    start; random: seed or np.random.RandomState."""
+    start; random: seed or np.random.RandomState; plant_scale, push: `UprightTask`'s (a shifted
+    plant, an impulse at the midpoint)."""
     return environment(SwingUp, time_limit=time_limit, flat_observation=flat_observation,
                        cart_limit=cart_limit, u_max=u_max, init_noise=init_noise, q0=q0, v0=v0,
-                       random=random)
+                       random=random, plant_scale=plant_scale, push=push)
 
 
 def upright(*, u_max=None, time_limit=None, cart_limit=CART_LIMIT, init_noise=INIT_NOISE, q0=None,
-            v0=None, random=None, flat_observation=False) -> control.Environment:
+            v0=None, random=None, flat_observation=False, plant_scale=1.0,
+            push=0.0) -> control.Environment:
     """Fully-actuated cartpole to upright at x = 0. u_max: (N, N m) (default (10, 10)); time_limit:
     s (default 8); the other options as `swingup`'s."""
     return environment(Upright, time_limit=time_limit, flat_observation=flat_observation,
                        cart_limit=cart_limit, u_max=u_max, init_noise=init_noise, q0=q0, v0=v0,
-                       random=random)
+                       random=random, plant_scale=plant_scale, push=push)
 
 
 TASKS = {"cartpole": {"swingup": swingup}, "cartpole-fa": {"upright": upright}}

@@ -31,12 +31,15 @@ class SwingUp(UprightTask):
 
 
 def swingup(*, u_max=None, time_limit=None, init_noise=INIT_NOISE, q0=None, v0=None,
-            random=None, flat_observation=False) -> control.Environment:
+            random=None, flat_observation=False, plant_scale=1.0,
+            push=0.0) -> control.Environment:
     """Pendulum swing-up. u_max: N m (default 10; 2 for the training range); time_limit: s
     (default 10); init_noise: half-width of the start's perturbation (rad, rad/s); q0, v0: (1,)
-    start before it; random: seed or np.random.RandomState."""
+    start before it; random: seed or np.random.RandomState; plant_scale, push: `UprightTask`'s
+    (a shifted plant, an impulse at the midpoint)."""
     return environment(SwingUp, time_limit=time_limit, flat_observation=flat_observation,
-                       u_max=u_max, init_noise=init_noise, q0=q0, v0=v0, random=random)
+                       u_max=u_max, init_noise=init_noise, q0=q0, v0=v0, random=random,
+                       plant_scale=plant_scale, push=push)
 
 
 TASKS = {"swingup": swingup}
