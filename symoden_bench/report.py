@@ -124,6 +124,19 @@ def _is_report_folder(out: Path) -> bool:
         {"store", "runs", "table"} <= set(results)
 
 
+def _stress(store: Path, records, out: Path) -> tuple[list, dict]:
+    """The conditions' sections (`symoden_bench.stress`), the paper-settings store's seed-0 runs
+    as the reference ordering where it is there."""
+    from symoden_bench import stress
+    if not stress.has_conditions(records):
+        return [], {}
+    from symoden_bench.closedloop.cells import REFERENCE_STORE, committed
+    ref = committed(REFERENCE_STORE)
+    reference = collect(ref) if (ref / "store.json").is_file() and \
+        ref.resolve() != store.resolve() else None
+    return stress.sections(records, out / "figures", reference)
+
+
 def write(store, out_dir=None, force: bool = False, video: bool = True) -> Path:
     """Write the report of ``store`` into ``out_dir`` (default ``store/report``); returns it,
     with the control benchmark's cells where the store has any (`closedloop.page.sections`;
@@ -143,6 +156,7 @@ def write(store, out_dir=None, force: bool = False, video: bool = True) -> Path:
     from symoden_bench.closedloop import page    # here, not at the top: it reads numpy
     cell_sections, cells = page.sections(store, out, video=video)
     cell_provs = cells.pop("_provenance", [])
+    stress_sections, stressed = _stress(store, records, out)
     groups = aggregate(records)
     head = headline(groups, records)
     taus = tau_table(groups)
@@ -166,6 +180,7 @@ def write(store, out_dir=None, force: bool = False, video: bool = True) -> Path:
         {k: s[k] for k in ("preset", "source", "backend", "started")} for s in info.get("sweeps", [])],
         "runs": public, "groups": groups, "table": head, "tau": taus, "hnn": hnns,
         "control": controls, **({"control_cells": cells} if cells else {}),
+        **({"conditions": stressed} if stressed else {}),
         "provenance": prov}))
     keys = sorted({k for r in public for k in r}, key=lambda k: (k not in ("id", "task", "family"), k))
     with open(out / "results.csv", "w", newline="") as f:
@@ -234,7 +249,7 @@ def write(store, out_dir=None, force: bool = False, video: bool = True) -> Path:
                      *[("video", (c, v)) for c in controls for v in c["videos"]],
                      *[("figure", (f"{c['scenario']}: {c['run']}", store / c["plot"]))
                        for c in controls if c.get("plot")]]
-    sections += cell_sections
+    sections += stress_sections + cell_sections
     if records:
         sections += [("h2", "Figures"), *[("figure", (c, p)) for c, p in figures]]
         if not figures:

@@ -125,3 +125,62 @@ def test_a_damped_tasks_every_split_is_of_the_damped_system():
     np.testing.assert_array_equal(noisy.test.x[:, 0], clean.test.x[:, 0])   # same starts
     E = tasks.get("cartpole+friction-low").energy(noisy.prediction.x)      # unforced
     assert np.all(np.diff(E, axis=1) < 1e-9)             # it only loses energy
+
+
+# --- the stress report: best family per condition, orderings, Kendall's tau ----------------------
+
+def _rec(task, family, seed, test, prediction=None):
+    return {"task": task, "family": family, "seed": seed, "status": "finished",
+            "test_mean": test, "prediction_mean": test if prediction is None else prediction}
+
+
+def test_kendall_tau_counts_concordant_and_discordant_pairs():
+    from itertools import combinations
+
+    from symoden_bench import stress
+    rng = np.random.default_rng(0)
+    names = list("abcdefg")
+    for _ in range(20):
+        a, b = list(rng.permutation(names)), list(rng.permutation(names))
+        pairs = list(combinations(names, 2))
+        sign = [np.sign((a.index(x) - a.index(y)) * (b.index(x) - b.index(y))) for x, y in pairs]
+        assert stress.kendall_tau(a, b) == pytest.approx(sum(sign) / len(pairs), abs=1e-12)
+    assert stress.kendall_tau(["a", "b"], ["b", "a"]) == pytest.approx(-1.0)
+    assert stress.kendall_tau(["a", "b"], ["a"]) is None
+
+
+def test_a_lead_is_clear_only_when_the_seeds_do_not_overlap():
+    from symoden_bench import stress
+    records = [_rec("cartpole", "symoden", k, v) for k, v in enumerate((1.0, 2.0, 1.5))]
+    records += [_rec("cartpole", "naive", k, v) for k, v in enumerate((3.0, 4.0, 3.5))]
+    records += [_rec("cartpole+noise5pct", "symoden", k, v) for k, v in enumerate((1.0, 3.0))]
+    records += [_rec("cartpole+noise5pct", "naive", k, v) for k, v in enumerate((2.5, 4.0))]
+    best = {(b["condition"], b["task"]): b for b in stress.best_table(stress.spread(records))}
+    clean, noisy = best["clean", "cartpole"], best["noise5pct", "cartpole"]
+    assert (clean["best"], clean["runner_up"], clean["clear"]) == ("symoden", "naive", True)
+    assert clean["best_mean"] == pytest.approx(1.5) and clean["best_range"] == [1.0, 2.0]
+    assert (noisy["best"], noisy["clear"]) == ("symoden", False)    # 3.0 > 2.5: within spread
+    # the clean ordering against a reference store's seed-0 runs: reversed, tau = -1
+    order, = stress.orderings(stress.spread(records), [_rec("cartpole", "symoden", 0, 9.0),
+                                                       _rec("cartpole", "naive", 0, 1.0)])
+    assert order["stress"] == ["symoden", "naive"] and order["paper_settings"] == ["naive",
+                                                                                  "symoden"]
+    assert order["kendall_tau"] == pytest.approx(-1.0)
+
+
+def test_a_store_with_conditions_reports_them(tmp_path):
+    from symoden_bench import report, runner, sweep
+    preset = sweep.load("smoke", ['sweep.tasks=["pendulum-qp", "pendulum-qp+noise5pct"]',
+                                  'sweep.models=["naive", "symoden"]', "sweep.seeds=[0, 1]",
+                                  "train.epochs=2"])
+    out = tmp_path / "store"
+    assert runner.run_sweep(preset, out, workers=2, threads=1, progress=False).complete
+    folder = report.write(out)
+    md = (folder / "report.md").read_text()
+    assert "## Conditions: noise and friction, with seeds" in md
+    assert "| noise5pct | pendulum-qp |" in md and "Kendall's tau" in md
+    assert (folder / "figures" / "conditions.png").stat().st_size > 10_000
+    got = json.loads((folder / "results.json").read_text())["conditions"]
+    assert {(x["condition"], x["family"], x["seeds"]) for x in got["spread"]
+            if x["split"] == "test"} == {(c, f, 2) for c in ("clean", "noise5pct")
+                                         for f in ("naive", "symoden")}
