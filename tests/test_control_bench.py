@@ -242,3 +242,9 @@ def test_a_robustness_scenario_runs_each_familys_best_nominal_controller(tmp_pat
     # the cartpole and acrobot have no nominal cell in this store: every controller of theirs
     assert {r["controller"] for r in rows if r["scenario"].startswith("acrobot")} == {
         "swingup-lqr", "mppi-lqr"}
+    # asked in one call with its nominal scenario, a robustness scenario runs after it, with
+    # the controller that did best there
+    both = table.run(["pendulum-swingup-u2", "pendulum-swingup-u2-push"], out=tmp_path / "one",
+                     **kw)
+    assert [(r["scenario"], r["controller"]) for r in both if r["scenario"].endswith("push")] == [
+        ("pendulum-swingup-u2-push", fastest)]

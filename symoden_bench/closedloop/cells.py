@@ -170,6 +170,15 @@ def find_models(store=REFERENCE_STORE, runs=(), fully_actuated=FULLY_ACTUATED_MO
 
 
 # --- which cells ---------------------------------------------------------------------------------
+def expand(scenarios=None) -> list[str]:
+    """Scenario names, a tag standing for its scenarios, once each in the order given (default:
+    every scenario); an unknown name is kept, for `plan` to refuse."""
+    from symoden_bench.closedloop.scenarios import tagged
+    return list(dict.fromkeys(
+        n for name in (scenarios or SCENARIOS)
+        for n in ([name] if name in SCENARIOS or not tagged(name) else tagged(name))))
+
+
 def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE, runs=(), *,
          fully_actuated=FULLY_ACTUATED_MODELS, sac=SAC_MODELS, default_controller=False,
          chosen=None):
@@ -178,10 +187,7 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
     the models from `find_models`. ``scenarios``: names or tags (default: every scenario).
     Without ``controllers``, each scenario's (its default only, with ``default_controller``;
     for (scenario, family) in ``chosen``, that one controller). Unknown names raise BenchError."""
-    from symoden_bench.closedloop.scenarios import tagged
-    scenarios = list(dict.fromkeys(
-        n for name in (scenarios or SCENARIOS)
-        for n in ([name] if name in SCENARIOS or not tagged(name) else tagged(name))))
+    scenarios = expand(scenarios)
     chosen = {} if controllers else (chosen or {})
     try:       # any registered family, or 'module:Class', beside the default rows' FAMILIES
         families = [f if f in ("truth", *MODEL_FREE) else models.resolve(f)

@@ -16,7 +16,8 @@ import sys
 from pathlib import Path
 
 from symoden_bench import store as _store
-from symoden_bench.closedloop.cells import N_DEFAULT, REFERENCE_STORE, BenchError, plan
+from symoden_bench.closedloop.cells import N_DEFAULT, REFERENCE_STORE, BenchError, expand, plan
+from symoden_bench.closedloop.scenarios import SCENARIOS
 
 
 def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
@@ -34,30 +35,40 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise BenchError(f"--out {out} is a file, not a folder")
-    todo, skipped = plan(scenarios, families, controllers, store, runs,
-                         chosen=best_controllers(out))
+    names = expand(scenarios)
+    todo, skipped = plan(names, families, controllers, store, runs)     # checks every name
     if not todo:
         raise BenchError("nothing to run, every cell is refused or has no model: " + "; ".join(
             f"{c['scenario']}/{c['family']}/{c['controller']}: {c['reason']}" for c in skipped)
             if skipped else "nothing to run")
-    # the longest cells first (MPC from a learned model replans every step), so that the last
-    # one to finish is short
-    todo.sort(key=lambda t: (t[2] != "mppi-lqr", t[1] == "truth"))
-    specs = [cellstore.spec_of(s, fam, c, mr, n, home=out) for s, fam, c, mr in todo]
+    # the robustness scenarios after their nominal ones, so that they take the controllers
+    # that did best there (`best_controllers`) in the same call
+    phases = [p for p in ([n for n in names if not SCENARIOS[n].nominal],
+                          [n for n in names if SCENARIOS[n].nominal]) if p]
     try:
-        out = _store.open_store(out)
+        _store.open_store(out)
     except _store.StoreError as e:
         raise BenchError(str(e)) from None
+    specs, unfinished = [], []
     with runner.lock(out, "control benchmark"):
-        summary = runner.run_records(
-            out, _store.CONTROL_BENCH, "symoden-bench control-bench",
-            {"scenarios": scenarios, "families": families, "controllers": controllers, "n": n,
-             "store": None if store is None else str(store), "runs": [str(r) for r in runs]},
-            specs, backend=backend, workers=workers, threads=1, address=address,
-            progress=progress, not_run=skipped)
+        for phase in phases:
+            todo, skipped = plan(phase, families, controllers, store, runs,
+                                 chosen=best_controllers(out))
+            # the longest cells first (MPC from a learned model replans every step), so that
+            # the last one to finish is short
+            todo.sort(key=lambda t: (t[2] != "mppi-lqr", t[1] == "truth"))
+            these = [cellstore.spec_of(s, fam, c, mr, n, home=out) for s, fam, c, mr in todo]
+            specs += these
+            summary = runner.run_records(
+                out, _store.CONTROL_BENCH, "symoden-bench control-bench",
+                {"scenarios": phase, "families": families, "controllers": controllers, "n": n,
+                 "store": None if store is None else str(store), "runs": [str(r) for r in runs]},
+                these, backend=backend, workers=workers, threads=1, address=address,
+                progress=progress, not_run=skipped)
+            unfinished += summary.unfinished
         report.write(out, video=video)
-    if summary.unfinished:
-        print(f"  unfinished: {len(summary.unfinished)} cell(s) lost a worker; the same command "
+    if unfinished:
+        print(f"  unfinished: {len(unfinished)} cell(s) lost a worker; the same command "
               f"runs them again", file=sys.stderr)
     got = {c["id"]: c for c in cellstore.collect(out)}
     from symoden_bench.closedloop.page import order
@@ -75,7 +86,6 @@ def best_controllers(out) -> dict:
     shortest median time to target. A family without a nominal cell there gets every
     controller."""
     from symoden_bench.closedloop import cellstore
-    from symoden_bench.closedloop.scenarios import SCENARIOS
     if not (Path(out) / "store.json").is_file():
         return {}
     best = {}
