@@ -10,8 +10,12 @@ Layout::
                           evaluation.png, log.txt,
                           result.json (written last: finished / diverged / failed, and
                           the SHA-256 of every other file), traceback.txt (a failed run's);
-                          with the preset's [control]: control-SCENARIO.json,
-                          control-SCENARIO.png, SCENARIO.mp4
+                          driven by hand (``symoden-bench control --run``):
+                          control-SCENARIO.json, control-SCENARIO.png, SCENARIO.mp4
+    runs/<cell id>/       a control-benchmark cell, SCENARIO.FAMILY.CONTROLLER.nN.DIGEST (from
+                          ``control-bench`` or a preset's [control]): spec.json,
+                          provenance.json, cell.json, episodes.npz, result.json
+                          (`symoden_bench.closedloop.cellstore`)
     runs/<task>.<name>.n<N>.external/   an external model's scores: spec.json, metrics.json,
                           result.json (`add_external`, ``symoden-bench score --results``)
     damaged/<run id>.<time>/  a run set aside because a file of it was damaged (damaged.txt)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import json
+import shutil
 import time
 import traceback
 import zipfile
@@ -138,7 +139,7 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
     c = CellSpec.from_dict(spec)
     if run_dir.exists():                         # an interrupted cell: run again from the start
         for p in run_dir.iterdir():
-            p.unlink()
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json(run_dir / "spec.json", spec)
     write_json(run_dir / "provenance.json", provenance.record("cpu"))
