@@ -164,11 +164,13 @@ def _prepare_data(specs: list, progress: bool) -> None:
               if isinstance(s, RunSpec)}
     for task, n, seed in sorted(needed):
         data.load(task, n, seed, progress=progress)
-    if any(isinstance(s, CellSpec) for s in specs):       # at its defaults, as TrainingSupport
+    if any(isinstance(s, CellSpec) for s in specs):     # each cell's training support
         from symoden_bench.closedloop.cellstore import scenario_of
-        for task in sorted({scenario_of(s).model_task for s in specs
-                            if isinstance(s, CellSpec)}):
-            data.load(task, progress=progress)
+        for task, n, seed in sorted({(scenario_of(s).model_task,
+                                      s.settings.get("support", {}).get("n_train", 64),
+                                      s.settings.get("support", {}).get("data_seed", 0))
+                                     for s in specs if isinstance(s, CellSpec)}):
+            data.load(task, n, seed, progress=progress)
 
 
 def run_sweep(preset: Preset, out, *, backend: str = "local", workers: int | None = None,
@@ -240,7 +242,7 @@ def _run_sweep(preset, out, backend, workers, threads, address, progress, t_star
     if preset.control:           # the cells of the preset's control scenarios, from its models
         from symoden_bench.closedloop import cellstore
         specs, not_run = cellstore.preset_cells(preset, out)
-        if specs:
+        if specs or not_run:
             cells = run_records(out, preset.name, preset.source, preset.to_dict(), specs,
                                 backend=backend, workers=workers, address=address,
                                 progress=progress, not_run=not_run)

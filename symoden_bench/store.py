@@ -208,7 +208,8 @@ def open_store(out, create: bool = True) -> Path:
         return out
     if not create:
         raise StoreError(f"{out} is not a symoden-bench results folder (no store.json)")
-    if out.exists() and any(not p.name.startswith(".") for p in out.iterdir()):    # .lock
+    if out.exists() and any(p.name not in (".gitkeep", ".lock", ".workers.lock")
+                            for p in out.iterdir()):
         raise StoreError(f"{out} exists and is not a symoden-bench results folder (no "
                          f"store.json); choose an empty or new folder")
     (out / "runs").mkdir(parents=True, exist_ok=True)
@@ -368,7 +369,7 @@ def control_video(run_dir, name: str, suffix: str = ".mp4") -> Path:
 
 def control_results(out, run_ids) -> list[dict]:
     """The closed-loop control results of the runs ``run_ids`` (``control-NAME.json``, written
-    by ``symoden-bench control --run`` or a preset's [control]): each summary with the run, the
+    by ``symoden-bench control --run``): each summary with the run, the
     result's ``scenario`` name, its ``videos`` and ``plot`` (paths relative to the store)."""
     out = Path(out)
     results = []

@@ -210,6 +210,11 @@ def _control(source: str, section: dict) -> dict:
             raise PresetError(f"{source}: control.scenarios: {name!r} is neither a scenario "
                               f"({', '.join(sc.SCENARIOS)}) nor a tag ({', '.join(tags)})")
         chosen += [n for n in found if n not in chosen]
+    shifted = [n for n in chosen if sc.SCENARIOS[n].nominal]
+    if shifted:
+        raise PresetError(f"{source}: control.scenarios: {', '.join(shifted)} score each "
+                          f"family's best controller of a control benchmark's nominal cells; run "
+                          f"them with: symoden-bench control-bench --scenarios robustness")
     from symoden_bench.closedloop import CONTROLLER_NAMES
     bad = [c for c in section.get("controllers", []) if c not in CONTROLLER_NAMES]
     if bad:

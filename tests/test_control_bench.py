@@ -221,6 +221,7 @@ def test_the_reference_models_are_found_from_any_folder_and_their_absence_is_one
     assert mr.path.parts[-3:-1] == ("paper", "runs") and mr.file.is_file()
     assert capsys.readouterr().err == ""
     monkeypatch.setattr(cells, "committed", lambda p: tmp_path / "not-installed")
+    monkeypatch.setattr(cells, "_SAID", set())
     todo, skipped = table.plan(["pendulum-swingup"], ["symoden"])
     err = capsys.readouterr().err
     assert todo == [] and skipped[0]["why"] == "missing"
@@ -234,10 +235,11 @@ def test_a_robustness_scenario_runs_each_familys_best_nominal_controller(tmp_pat
     nominal = table.run(["pendulum-swingup-u2"], out=out, **kw)
     fastest = min(nominal, key=lambda r: r["median_time_to_target_s"])["controller"]
     assert {r["controller"] for r in nominal} == {"swingup-lqr", "mppi-lqr"}
-    assert table.best_controllers(out)["pendulum-swingup-u2-push", "truth"] == fastest
+    assert table.best_controllers(out, 2)["pendulum-swingup-u2-push", "truth", None] == fastest
+    assert table.best_controllers(out, 3) == {}            # cells of another n do not count
     rows = table.run(["push", "plant-shift"], out=out, **kw)        # tags name scenarios too
     assert [(r["scenario"], r["controller"]) for r in rows if "-u2-" in r["scenario"]] == [
-        ("pendulum-swingup-u2-plant0.8", fastest), ("pendulum-swingup-u2-plant1.2", fastest),
+        ("pendulum-swingup-u2-plant80", fastest), ("pendulum-swingup-u2-plant120", fastest),
         ("pendulum-swingup-u2-push", fastest)]
     # the cartpole and acrobot have no nominal cell in this store: every controller of theirs
     assert {r["controller"] for r in rows if r["scenario"].startswith("acrobot")} == {

@@ -824,9 +824,21 @@ def test_a_push_is_the_limit_of_a_short_hard_force_on_the_last_body(domain, impu
 def test_the_push_comes_at_the_episodes_midpoint_and_only_then():
     env = envs.load("pendulum", "swingup", init_noise=0.0, time_limit=1.0, push=1.0)
     env.reset()
-    speeds = [abs(float(env.step(np.zeros(1)).observation["velocity"][0])) for _ in range(20)]
+    states = []
+    for _ in range(20):
+        env.step(np.zeros(1))
+        states.append(env.physics.state_qv())
+    speeds = [abs(float(v[0])) for _, v in states]
     assert speeds[:10] == [0.0] * 10 and speeds[10] > 1.0       # hanging at rest, then kicked
     # a uniform rod about its end: p at the centre (0.5 m) gives 0.5 p / (1/3) = 1.5 p rad/s
     assert speeds[10] == pytest.approx(1.5, rel=0.05)
+    # and only then: from the state after the kick, an episode without a push steps the same
+    q, v = states[10]
+    free = envs.load("pendulum", "swingup", init_noise=0.0, time_limit=0.45, q0=q, v0=v)
+    free.reset()
+    for k in range(9):
+        free.step(np.zeros(1))
+        np.testing.assert_allclose(np.concatenate(free.physics.state_qv()),
+                                   np.concatenate(states[11 + k]), rtol=0, atol=1e-12)
     with pytest.raises(ValueError, match="plant_scale must be"):
         envs.load("pendulum", "swingup", plant_scale=0.0)

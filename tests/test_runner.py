@@ -217,8 +217,10 @@ def test_a_control_section_scores_each_learned_model_as_a_cell_of_the_store(tmp_
                            load_run(sym).model, n=3)
     np.testing.assert_array_equal(got.episodes.x, alone.episodes.x)   # its own default law
     assert store.check(out, preset).complete          # cells are records, not extra runs
+    stamp = (out / "runs" / cell / "result.json").stat().st_mtime_ns
     again = runner.run_sweep(preset, out, workers=2, threads=1, progress=False)
     assert again.controlled == [cell] and len(again.skipped) == again.total
+    assert (out / "runs" / cell / "result.json").stat().st_mtime_ns == stamp     # kept
     md = (report.write(out) / "report.md").read_text()
     assert "| pendulum-swingup | symoden | energy-shaping | " in md
     assert "naive / energy-shaping: refused: energy-shaping needs" in md

@@ -239,7 +239,7 @@ def run(args) -> int:
           + (f", {len(summary.controlled)} control cells" if summary.controlled else "")
           + f", in {summary.wall_s:.0f} s")
     if not args.no_report:
-        path = report.write(out)
+        path = report.write(out, video=preset.control_video)
         print(f"report: {path / 'report.html'} (and report.md, results.csv, results.json)")
     if summary.unfinished:
         print("some runs did not finish (a worker died?): run the same command to resume",

@@ -170,6 +170,16 @@ def find_models(store=REFERENCE_STORE, runs=(), fully_actuated=FULLY_ACTUATED_MO
 
 
 # --- which cells ---------------------------------------------------------------------------------
+_SAID: set = set()
+
+
+def _said(what: str) -> bool:
+    """Whether this process has said ``what`` already (and, from now on, that it has)."""
+    seen = what in _SAID
+    _SAID.add(what)
+    return seen
+
+
 def expand(scenarios=None) -> list[str]:
     """Scenario names, a tag standing for its scenarios, once each in the order given (default:
     every scenario); an unknown name is kept, for `plan` to refuse."""
@@ -186,7 +196,8 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
     cannot run, as dicts with ``why`` ('missing' or 'refused') and ``reason`` (one line each);
     the models from `find_models`. ``scenarios``: names or tags (default: every scenario).
     Without ``controllers``, each scenario's (its default only, with ``default_controller``;
-    for (scenario, family) in ``chosen``, that one controller). Unknown names raise BenchError."""
+    for (scenario, family, model run or None) in ``chosen``, that one controller). Unknown
+    names raise BenchError."""
     scenarios = expand(scenarios)
     chosen = {} if controllers else (chosen or {})
     try:       # any registered family, or 'module:Class', beside the default rows' FAMILIES
@@ -203,7 +214,8 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
             raise BenchError(f"unknown {what}(s) {', '.join(map(repr, bad))}; known: "
                              f"{', '.join(known)}")
     found = find_models(store, runs, fully_actuated, sac)
-    if store == REFERENCE_STORE and not (committed(store) / "runs").is_dir():
+    if store == REFERENCE_STORE and not (committed(store) / "runs").is_dir() and \
+            not _said("no reference store"):
         print(f"note: the reference models ({REFERENCE_STORE}) are not in this installation "
               f"(a wheel has no docs/results): give --store DIR or --runs RUN_DIR",
               file=sys.stderr)
@@ -224,7 +236,8 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
                 _model_free(s, fam, controllers, found, todo, skipped)
                 continue
             mr = None if fam == "truth" else found.get((s.model_task, fam))
-            for c in ([chosen[sname, fam]] if (sname, fam) in chosen else ctrls):
+            best = chosen.get((sname, fam, None if mr is None else mr.path.name))
+            for c in ([best] if best else ctrls):
                 cell = {"scenario": sname, "family": fam, "controller": c}
                 # a refusal is a property of the family, so it holds with or without a model
                 lacks = (set() if fam == "truth" else
@@ -298,14 +311,14 @@ def _env_u_max(scenario: Scenario):
 
 # --- the model along the executed path ------------------------------------------------------------
 class TrainingSupport:
-    """Where the training data are: the distance of a point (x, u) to the nearest training point,
+    """Where the training data (of ``n_train`` initial conditions, ``data_seed``) are: the distance of a point (x, u) to the nearest training point,
     each coordinate scaled by the training points' standard deviation; a point is ``inside`` when
     that distance is at most ``radius``, the 99th percentile of the test points' distances (the
     test set is drawn like the training set, so 1% of in-distribution points fall outside)."""
 
-    def __init__(self, task_name: str):
+    def __init__(self, task_name: str, n_train: int = 64, data_seed: int = 0):
         from symoden_bench import data
-        ds = data.load(_tasks.get(task_name))
+        ds = data.load(_tasks.get(task_name), n_train, data_seed)
 
         def points(split):
             x = split.x

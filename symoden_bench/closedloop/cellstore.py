@@ -31,7 +31,7 @@ from symoden_bench.closedloop import cells
 from symoden_bench.closedloop.cells import (MPC_DTYPE, Cell, ModelRun, Trace,
                                             TrainingSupport, committed, jsonable, run_cell)
 from symoden_bench.closedloop.episode import Episodes
-from symoden_bench.closedloop.scenarios import Scenario
+from symoden_bench.closedloop.scenarios import SCENARIOS, Scenario
 from symoden_bench.envs.success import RULE as SUCCESS_RULE
 from symoden_bench.runspec import CellSpec, is_cell
 
@@ -50,8 +50,7 @@ def spec_of(s: Scenario, family: str, controller: str, mr: ModelRun | None, n: i
     store ``home`` that the cell is written to is named ``"."`` (the store moves with it)."""
     from symoden_bench.closedloop.mpc import SIZES
     settings = {"domain": s.domain, "env_task": s.env_task, "options": jsonable(s.options),
-                "law": jsonable(s.law), "tags": list(s.tags), "about": s.about,
-                "rule": SUCCESS_RULE}
+                "law": jsonable(s.law), "rule": SUCCESS_RULE, "support": _support_of(mr)}
     if controller == "mppi-lqr":
         settings.update(mpc=jsonable(SIZES.get(s.domain)),
                         mpc_dtype=str(MPC_DTYPE).removeprefix("torch."))
@@ -74,6 +73,15 @@ def preset_cells(preset, out) -> tuple[list, list]:
                          default_controller=not preset.control_controllers)
     todo = [(s, fam, c, mr) for s, fam, c, mr in todo if mr is not None]    # no truth rows
     return [spec_of(s, fam, c, mr, preset.control_n, home=out) for s, fam, c, mr in todo], skipped
+
+
+
+def _support_of(mr: ModelRun | None) -> dict:
+    """The training data a cell's path is measured against: its model's own (n_train,
+    data_seed), the reference data (64, 0) for the truth and a policy."""
+    cfg = {} if mr is None or mr.family == "sac" else \
+        ((read_json(mr.path / "config.json") or {}).get("config") or {})
+    return {"n_train": cfg.get("n_train", 64), "data_seed": cfg.get("data_seed", 0)}
 
 
 def _label(folder: Path) -> str:
@@ -105,8 +113,7 @@ def scenario_of(c: CellSpec) -> Scenario:
     """The scenario a cell's spec describes (a worker needs no registry to run it)."""
     st = c.settings
     return Scenario(c.scenario, st["domain"], st["env_task"], dict(st["options"]),
-                    (c.controller,), tuple(st.get("tags", ())), None, dict(st.get("law", {})),
-                    st.get("about", ""))
+                    (c.controller,), (), None, dict(st.get("law", {})))
 
 
 # --- running one cell ---------------------------------------------------------------------------
@@ -132,7 +139,8 @@ def _model(c: CellSpec, task: str, home: Path):
 
 def execute(spec: dict, run_dir: str, threads: int) -> dict:
     """Run one cell into ``run_dir`` (a worker of `symoden_bench.runner`); never raises for a
-    failure of the cell itself: it is recorded in result.json (and traceback.txt)."""
+    failure of the cell itself: it is recorded in result.json (and traceback.txt). A cell runs
+    on one thread whatever ``threads`` says (`cells.run_cell`: comparable step times)."""
     from symoden_bench import provenance
 
     run_dir = Path(run_dir)
@@ -148,13 +156,15 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
     try:
         s = scenario_of(c)
         task = s.model_task
-        if ("support", task) not in _loaded:
-            _loaded["support", task] = TrainingSupport(task)
+        data = c.settings.get("support", {})
+        key = ("support", task, data.get("n_train", 64), data.get("data_seed", 0))
+        if key not in _loaded:
+            _loaded[key] = TrainingSupport(*key[1:])
         cell = run_cell(s, c.family, c.controller, _model(c, task, run_dir.parent.parent), n=c.n,
                         model_run=None if c.model is None else
-                        f"{c.model['store']}/{c.model['run']}", support=_loaded["support", task])
-        cell.extra["reference_model"] = c.model is not None and c.model["store"].startswith(
-            "docs/results/")
+                        f"{c.model['store']}/{c.model['run']}", support=_loaded[key])
+        known = SCENARIOS.get(c.scenario)      # what it is, kept beside the row, not hashed
+        cell.extra["about"] = known.about if known else ""
         write_cell(run_dir, cell)
         result.update(status="finished", row=cell.row)
     except Exception as e:            # recorded, and the benchmark goes on

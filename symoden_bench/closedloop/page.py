@@ -126,7 +126,7 @@ def sections(store, out, video: bool = True) -> tuple[list, dict]:
                               "finished" else f"{i['status']}: {i['reason']}") for i in others])]
     traces = [t for t in (cellstore.trace(store, i) for i in current) if t is not None]
     figures, videos = assets(out, traces, video=video)
-    abouts = {i["key"][0]: i["spec"]["settings"].get("about", "") for i in current}
+    abouts = {i["key"][0]: (i["extra"] or {}).get("about", "") for i in current}
     for name in figures:
         parts += [("h2", f"Control: {name}"), ("p", abouts.get(name, "") + "."),
                   ("figure", (f"{name}: the model's one-step error along the executed path of "

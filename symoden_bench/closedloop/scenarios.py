@@ -10,7 +10,8 @@ the true system's units (`symoden_bench.closedloop.shaping`).
 Tags: ``paper`` (the paper's own control demonstrations, energy shaping of a fully-actuated
 system), ``fully-actuated``, ``swingup`` (an underactuated swing-up under an actuator limit),
 ``robustness`` (a swing-up under model error: ``plant-shift``, every mass and length of the true
-plant scaled by 0.8 or 1.2, or ``push``, an impulse at the episode's midpoint; the models and
+plant scaled by 0.8 or 1.2 (``SWINGUP-plant80``, ``-plant120``: no dot, which separates an id's
+fields), or ``push``, an impulse at the episode's midpoint; the models and
 controllers stay the nominal scenario's).
 """
 
@@ -116,7 +117,7 @@ def _robustness(base: str) -> None:
     s = SCENARIOS[base]
     for k in (0.8, 1.2):
         _define(Scenario(
-            f"{base}-plant{k}", s.domain, s.env_task, {**s.options, "plant_scale": k},
+            f"{base}-plant{round(100 * k)}", s.domain, s.env_task, {**s.options, "plant_scale": k},
             s.controllers, ("robustness", "plant-shift"), s.families, s.law,
             f"{s.about}; the true plant's every mass and length scaled by {k}", base))
     _define(Scenario(

@@ -23,12 +23,13 @@ from symoden_bench.closedloop.scenarios import SCENARIOS
 def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
         n: int = N_DEFAULT, store=REFERENCE_STORE, runs=(), video: bool = True,
         workers: int = 1, backend: str = "local", address: str | None = None,
-        progress: bool = False) -> list[dict]:
+        progress: bool = False, not_run: list | None = None) -> list[dict]:
     """Run the benchmark's cells into the results store ``out`` (created where new), each a
     record (`symoden_bench.closedloop.cellstore`) done by `symoden_bench.runner` on ``backend``
     with ``workers`` processes, one thread each; a cell already in the store is kept, so an
     interrupted call resumes where it stopped. Then the store's report (with ``video``, one
-    video grid per scenario). Returns the rows of the cells asked for, in the table's order."""
+    video grid per scenario). Returns the rows of the cells asked for, in the table's order;
+    the cells that could not run (why) are appended to ``not_run``."""
     from symoden_bench import report, runner
     from symoden_bench.closedloop import cellstore
 
@@ -53,7 +54,7 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
     with runner.lock(out, "control benchmark"):
         for phase in phases:
             todo, skipped = plan(phase, families, controllers, store, runs,
-                                 chosen=best_controllers(out))
+                                 chosen=best_controllers(out, n))
             # the longest cells first (MPC from a learned model replans every step), so that
             # the last one to finish is short
             todo.sort(key=lambda t: (t[2] != "mppi-lqr", t[1] == "truth"))
@@ -66,6 +67,8 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
                 these, backend=backend, workers=workers, threads=1, address=address,
                 progress=progress, not_run=skipped)
             unfinished += summary.unfinished
+            if not_run is not None:
+                not_run += skipped
         report.write(out, video=video)
     if unfinished:
         print(f"  unfinished: {len(unfinished)} cell(s) lost a worker; the same command "
@@ -80,25 +83,25 @@ def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
     return rows
 
 
-def best_controllers(out) -> dict:
-    """(robustness scenario, family) -> the family's best controller on the nominal scenario,
-    from the store ``out``'s current cells: the most held, then the most reached, then the
-    shortest median time to target. A family without a nominal cell there gets every
-    controller."""
+def best_controllers(out, n: int) -> dict:
+    """(robustness scenario, family, model run or None) -> that model's best controller on the
+    nominal scenario, among the store ``out``'s current cells of ``n`` starts: the most held,
+    then the most reached, then the shortest median time to target. A model without such a
+    nominal cell gets every controller."""
     from symoden_bench.closedloop import cellstore
     if not (Path(out) / "store.json").is_file():
         return {}
     best = {}
     for c in cellstore.collect(out):
-        if not c["current"]:
-            continue
         r = c["row"]
+        if not c["current"] or r["n"] != n:
+            continue
         rank = (r["held"], r["reached"], -(r["median_time_to_target_s"] or float("inf")))
-        key = (r["scenario"], r["family"])
+        key = (r["scenario"], r["family"], (c["spec"].get("model") or {}).get("run"))
         if key not in best or rank > best[key][0]:
             best[key] = (rank, r["controller"])
-    return {(name, fam): best[s.nominal, fam][1] for name, s in SCENARIOS.items()
-            if s.nominal for fam in {f for _, f in best} if (s.nominal, fam) in best}
+    return {(name, fam, run): controller for name, s in SCENARIOS.items() if s.nominal
+            for (nominal, fam, run), (_, controller) in best.items() if nominal == s.nominal}
 
 
 def _names(values) -> list | None:
@@ -114,11 +117,10 @@ def command(scenarios=None, families=None, controllers=None, out="control-bench"
             progress: bool = True) -> int:
     """``symoden-bench control-bench``: run, print one line per cell and per cell not run, and
     return the exit status (0; BenchError for a request that cannot run at all)."""
-    _, skipped = plan(_names(scenarios), _names(families), _names(controllers), store, runs,
-                      chosen=best_controllers(out))
+    skipped = []
     rows = run(_names(scenarios), _names(families), _names(controllers), out, n=n, store=store,
                runs=runs, video=video, workers=workers, backend=backend, address=address,
-               progress=progress)
+               progress=progress, not_run=skipped)
     for c in skipped:
         print(f"  not run: {c['scenario']} / {c['family']} / {c['controller']}: {c['why']}: "
               f"{c['reason']}", file=sys.stderr)

@@ -77,8 +77,7 @@ class Physics(mujoco.Physics):
         actuators' gears, joint ranges and the task's limits stay. A shifted plant for control
         under model error, from the same MJCF file."""
         m = self.model
-        m.body_mass[:] *= s
-        m.body_subtreemass[:] *= s
+        m.body_mass[:] *= s                 # mj_setConst below recomputes the subtree masses
         m.body_inertia[:] *= s ** 3
         for name in PLANT_LENGTHS:
             getattr(m, name)[:] *= s
