@@ -299,12 +299,10 @@ def _record(summary: Summary, spec_id: str, result: dict, bar) -> None:
     if bar is not None:
         bar.update(1)
         bar.set_postfix_str(f"{result['status']}: {spec_id}")
-    if (r := result.get("row")) and bar is None:       # a cell: its verdict on one line
-        print(f"  {r['scenario']} / {r['family']} / {r['controller']}: reached {r['reached']}/"
-              f"{r['n']}, held {r['held']}/{r['n']} ({result['wall_s']:.0f} s)", flush=True)
-    elif (r := result.get("row")):
-        bar.write(f"  {r['scenario']} / {r['family']} / {r['controller']}: reached "
-                  f"{r['reached']}/{r['n']}, held {r['held']}/{r['n']} ({result['wall_s']:.0f} s)")
+    if (r := result.get("row")):                       # a cell: its verdict on one line
+        (print if bar is None else bar.write)(
+            f"  {r['scenario']} / {r['family']} / {r['controller']}: reached {r['reached']}/"
+            f"{r['n']}, held {r['held']}/{r['n']} ({result['wall_s']:.0f} s)")
     if result["status"] != "finished":
         print(f"  {result['status']}: {spec_id}: {result.get('reason', '')}", file=sys.stderr)
     for note in result.get("notes", []):

@@ -204,11 +204,10 @@ def _control(source: str, section: dict) -> dict:
         if not isinstance(name, str):
             raise PresetError(f"{source}: control.scenarios must list names or tags, got "
                               f"{name!r}")
-        found = [name] if name in sc.SCENARIOS else list(sc.tagged(name))
+        found = [n for n in sc.expand([name]) if n in sc.SCENARIOS]
         if not found:
-            tags = sorted({t for s in sc.SCENARIOS.values() for t in s.tags})
             raise PresetError(f"{source}: control.scenarios: {name!r} is neither a scenario "
-                              f"({', '.join(sc.SCENARIOS)}) nor a tag ({', '.join(tags)})")
+                              f"({', '.join(sc.SCENARIOS)}) nor a tag ({', '.join(sc.tags())})")
         chosen += [n for n in found if n not in chosen]
     shifted = [n for n in chosen if sc.SCENARIOS[n].nominal]
     if shifted:

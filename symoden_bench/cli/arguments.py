@@ -238,9 +238,8 @@ def control_bench(c) -> None:
                      "model file's SHA-256 and the code commit; then the store's report, "
                      "DIR/report/report.md. Stopped, the same command resumes: the cells done "
                      "are kept.")
-    tags = sorted({t for s in scenarios.SCENARIOS.values() for t in s.tags})
     c.add_argument("--scenarios", nargs="+", metavar="NAME",
-                   help=f"scenario names or tags ({', '.join(tags)}); default: every scenario "
+                   help=f"scenario names or tags ({', '.join(scenarios.tags())}); default: every scenario "
                         f"({', '.join(scenarios.SCENARIOS)}). A robustness scenario runs each "
                         f"family's best controller on its nominal scenario in the --out store "
                         f"(every controller where it has none)")

@@ -41,7 +41,7 @@ from symoden_bench.closedloop.episode import Episodes, run_episodes
 from symoden_bench.closedloop.model import (ControlModel, ModelLacks, TaskMismatch,
                                             capabilities_of)
 from symoden_bench.closedloop.mpc import MPPICatch
-from symoden_bench.closedloop.scenarios import SCENARIOS, Scenario
+from symoden_bench.closedloop.scenarios import SCENARIOS, Scenario, expand
 from symoden_bench.solvers import rk4_step
 
 N_DEFAULT = 20
@@ -178,15 +178,6 @@ def _said(what: str) -> bool:
     seen = what in _SAID
     _SAID.add(what)
     return seen
-
-
-def expand(scenarios=None) -> list[str]:
-    """Scenario names, a tag standing for its scenarios, once each in the order given (default:
-    every scenario); an unknown name is kept, for `plan` to refuse."""
-    from symoden_bench.closedloop.scenarios import tagged
-    return list(dict.fromkeys(
-        n for name in (scenarios or SCENARIOS)
-        for n in ([name] if name in SCENARIOS or not tagged(name) else tagged(name))))
 
 
 def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE, runs=(), *,

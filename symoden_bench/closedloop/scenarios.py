@@ -136,6 +136,19 @@ def tagged(*tags: str) -> tuple[str, ...]:
     return tuple(n for n, s in SCENARIOS.items() if set(tags) <= set(s.tags))
 
 
+def tags() -> tuple[str, ...]:
+    """Every tag, sorted."""
+    return tuple(sorted({t for s in SCENARIOS.values() for t in s.tags}))
+
+
+def expand(names=None) -> list[str]:
+    """Scenario names, a tag standing for its scenarios, once each in the order given (default:
+    every scenario); an unknown name is kept, for the caller to refuse."""
+    return list(dict.fromkeys(
+        n for name in (names or SCENARIOS)
+        for n in ([name] if name in SCENARIOS or not tagged(name) else tagged(name))))
+
+
 def get(name: str) -> Scenario:
     """The scenario ``name``; KeyError (one line, naming the known ones) otherwise."""
     if name not in SCENARIOS:

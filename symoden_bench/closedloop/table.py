@@ -16,8 +16,8 @@ import sys
 from pathlib import Path
 
 from symoden_bench import store as _store
-from symoden_bench.closedloop.cells import N_DEFAULT, REFERENCE_STORE, BenchError, expand, plan
-from symoden_bench.closedloop.scenarios import SCENARIOS
+from symoden_bench.closedloop.cells import N_DEFAULT, REFERENCE_STORE, BenchError, plan
+from symoden_bench.closedloop.scenarios import SCENARIOS, expand
 
 
 def run(scenarios=None, families=None, controllers=None, out="control-bench", *,
