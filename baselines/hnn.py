@@ -18,6 +18,7 @@ class HNN(VectorField):
     exposes = frozenset({"H"})
     kinds = frozenset({"qp"})
     fits = "derivative"
+    takes_u = False
 
     def __init__(self, geometry: Geometry, hidden=(400, 400)):
         super().__init__(geometry, hidden=tuple(hidden))

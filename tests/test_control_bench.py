@@ -101,6 +101,13 @@ def test_a_family_without_energy_is_refused_with_or_without_a_model(tmp_path):
     assert why == {"geometric": "refused", "symoden": "missing"}
 
 
+def test_a_family_without_an_input_is_refused_on_every_controller(tmp_path):
+    # HNN's field has no u: it was reported 'missing' (a model to train), which no model can fix
+    todo, skipped = table.plan(["pendulum-swingup-u2"], ["hnn"], store=tmp_path / "empty")
+    assert todo == [] and len(skipped) == 1
+    assert skipped[0]["why"] == "refused" and "no input for u" in skipped[0]["reason"]
+
+
 def test_video_grid_has_one_tile_per_attempt(tmp_path):
     ran = [cells.run_cell(SHORT, "truth", c, n=1) for c in ("swingup-lqr", "mppi-lqr")]
     path = bench_report.grid_video([c.trace() for c in ran], tmp_path / "grid.mp4")

@@ -69,8 +69,8 @@ FAMILIES = ("truth", "naive", "geometric", "unstructured", "symoden", "hnn", "di
 """The families of the default rows, in the table's order (``truth``: the analytic model;
 ``dissipative``, ``lnn``, ``delan``: the field's families, issue 24; ``sac``: the model-free
 reference, `symoden_bench.closedloop.sac`); ``families=`` takes any registered family or
-'module:Class'. HNN learns no input map g, so every controller refuses it (it is listed as
-refused, with the reason)."""
+'module:Class'. HNN has no input for u (``takes_u`` False), so every cell of it is refused
+(listed with the reason)."""
 
 SAC_MODELS = "docs/results/sac"
 """SAC folders, one per swing-up scenario (``SAC_MODELS/<scenario>``), trained with
@@ -225,6 +225,11 @@ def plan(scenarios=None, families=None, controllers=None, store=REFERENCE_STORE,
         for fam in fams:
             if fam in MODEL_FREE:
                 _model_free(s, fam, controllers, found, todo, skipped)
+                continue
+            if fam != "truth" and not models.get(fam).takes_u:
+                skipped.append({"scenario": sname, "family": fam, "controller": "-",
+                                "why": "refused", "reason": f"the {fam} family has no input "
+                                f"for u, so no controller can act through it"})
                 continue
             mr = None if fam == "truth" else found.get((s.model_task, fam))
             best = chosen.get((sname, fam, None if mr is None else mr.path.name))

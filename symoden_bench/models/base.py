@@ -86,7 +86,8 @@ class VectorField(nn.Module):
     ``M_inv``, ``V``, ``g``, ``H`` it can evaluate, e.g. for control), ``kinds`` (observation kinds
     it supports), ``fits`` (``"trajectory"``: trained through the ODE solver on windows;
     ``"derivative"``: on finite-difference derivatives, as HNN), ``kinds_reason`` (why other kinds
-    are unsupported, for the error). ``arch`` holds the keyword
+    are unsupported, for the error), ``takes_u`` (False for a field with no input for u: no
+    controller can act through it). ``arch`` holds the keyword
     arguments (widths) that rebuild it with the geometry.
     """
 
@@ -95,6 +96,7 @@ class VectorField(nn.Module):
     kinds: ClassVar[frozenset[str]] = frozenset({"qp", "embed"})
     kinds_reason: ClassVar[str] = ""
     fits: ClassVar[str] = "trajectory"
+    takes_u: ClassVar[bool] = True
 
     def __init__(self, geometry: Geometry, **arch):
         super().__init__()
