@@ -13,7 +13,7 @@ from pathlib import Path
 from symoden_bench import store as store_
 
 
-def _table_md(headers, rows, marks=None) -> str:
+def table_md(headers, rows, marks=None) -> str:
     """A Markdown table; a cell marked ``best`` is bold."""
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for i, r in enumerate(rows):
@@ -49,7 +49,7 @@ def to_markdown(sections, out: Path) -> str:
         elif kind == "ul":
             md += [*[f"- {x}" for x in body], ""]
         elif kind == "table":
-            md += [_table_md(*body), ""]
+            md += [table_md(*body), ""]
         elif kind == "figure":
             caption, path = body
             md += [f"![{caption}]({os.path.relpath(path, out)})", "", f"*{caption}*", ""]
@@ -101,3 +101,15 @@ def to_html(sections, store: Path) -> str:
             "td.bad{background:#fff2cc}figure{margin:1em 0}img,video{max-width:100%}"
             "figcaption{font-size:13px;color:#444}</style></head><body>"
             + "".join(body) + "</body></html>")
+
+
+def write_block(path: Path, marker: str, body: str) -> None:
+    """Replace what lies between ``<!-- marker -->`` and ``<!-- /marker -->`` in the file ``path``
+    with ``body`` (ValueError, one line, where the file has no such block)."""
+    path = Path(path)
+    old = path.read_text()
+    new, n = re.subn(rf"(<!-- {re.escape(marker)} -->\n).*?(<!-- /{re.escape(marker)} -->)",
+                     lambda m: m[1] + body + "\n" + m[2], old, flags=re.S)
+    if n != 1:
+        raise ValueError(f"{path}: no <!-- {marker} --> ... <!-- /{marker} --> block")
+    path.write_text(new)

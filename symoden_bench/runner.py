@@ -31,8 +31,8 @@ from symoden_bench._io import write_json
 from symoden_bench.provenance import cores
 from symoden_bench.runfolder import RESUME_FILES, write_status
 from symoden_bench.runspec import RunSpec, is_cell
-from symoden_bench.store import (TERMINAL, StoreError, add_sweep, open_store, refuse_mixing,
-                                 run_problem, run_state, set_aside, write_result)
+from symoden_bench.store import (TERMINAL, StoreError, add_sweep, end_sweep, open_store,
+                                 refuse_mixing, run_problem, run_state, set_aside, write_result)
 from symoden_bench.sweep import Preset
 
 
@@ -291,6 +291,8 @@ def run_records(out: Path, name: str, source: str, spec: dict, records: list, *,
         _prepare_data(todo, progress)
         runner = _run_ray if backend == "ray" else _run_local
         runner(todo, out, workers, threads, address, summary, progress, cuda, what)
+    end_sweep(out, {k: len(getattr(summary, k)) for k in
+                    ("skipped", "finished", "diverged", "failed", "unfinished")})
     return summary
 
 

@@ -257,6 +257,18 @@ def add_sweep(out, name: str, source: str, spec: dict, run_ids: list[str], backe
     write_json(meta, data)
 
 
+def end_sweep(out, counts: dict) -> None:
+    """Record in ``store.json`` that the store's last sweep ended now: ``ended``, ``wall_s`` (from
+    its start) and ``counts`` (records by outcome)."""
+    meta = Path(out) / "store.json"
+    data = json.loads(meta.read_text())
+    sweep = data["sweeps"][-1]
+    sweep["ended"] = time.time()
+    sweep["wall_s"] = sweep["ended"] - sweep["started"]
+    sweep["counts"] = counts
+    write_json(meta, data)
+
+
 def listed_runs(out) -> list[str]:
     """Every run id the store's sweeps listed, in order, once."""
     return list(dict.fromkeys(i for sw in info(out).get("sweeps", []) for i in sw.get("runs", [])))

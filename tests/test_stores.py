@@ -85,7 +85,11 @@ def test_the_quick_stores_cells_swing_the_learned_pendulum_up_from_its_own_model
         assert (out / "report" / f"video-{name}.mp4").stat().st_size > 10_000
 
 
-def test_the_readme_shows_the_paper_stores_headline_table():
+PAGES = (ROOT / "README.md", ROOT / "docs" / "index.md")
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+def test_the_readme_and_home_page_show_the_paper_stores_headline_table(page):
     table = report.reference_table(RESULTS / "paper", _preset("paper"))
-    assert table in (ROOT / "README.md").read_text(), \
-        "the README's reference table is stale: python docs/results/paper/readme_table.py --write"
+    assert table in page.read_text(), \
+        f"{page.name}'s reference table is stale: python docs/results/paper/readme_table.py --write"

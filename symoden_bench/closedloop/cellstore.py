@@ -150,6 +150,8 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
             shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json(run_dir / "spec.json", spec)
+    import torch
+    torch.set_num_threads(1)              # as `run_cell` will: the provenance says what ran
     write_json(run_dir / "provenance.json", provenance.record("cpu"))
     t0 = time.time()
     result = {"id": c.id, "started": t0}
@@ -209,7 +211,8 @@ def collect(store) -> list[dict]:
     """Every cell record of ``store`` (spec.json of a `CellSpec`), one dict each: ``id``,
     ``key`` (scenario, family, controller), ``status`` (as `symoden_bench.store.read_run` reads
     it: finished, failed, unfinished, damaged, mismatched), ``reason``, ``row`` and ``extra``
-    (finished cells), ``spec``, ``provenance``, ``finished_at``; and ``current``: whether it is
+    (finished cells), ``spec``, ``provenance``, ``started``, ``wall_s``, ``finished_at`` (s since
+the epoch); and ``current``: whether it is
     the latest finished cell of its key (a cell re-run with another model or setting is a new
     record; the report shows the latest)."""
     out = []
@@ -223,8 +226,9 @@ def collect(store) -> list[dict]:
                                       cell.get("controller")),
                 "status": rec.status, "reason": rec.reason, "spec": cell,
                 "provenance": rec.provenance, "row": None, "extra": None,
-                "finished_at": (rec.result or {}).get("started", 0.0) +
-                               (rec.result or {}).get("wall_s", 0.0), "current": False}
+                "started": (rec.result or {}).get("started", 0.0),
+                "wall_s": (rec.result or {}).get("wall_s", 0.0), "current": False}
+        item["finished_at"] = item["started"] + item["wall_s"]
         if rec.status == "finished":
             meta = read_json(d / CELL_FILE) or {}
             item["row"], item["extra"] = meta.get("row"), meta.get("extra", {})

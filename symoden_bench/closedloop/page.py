@@ -63,6 +63,49 @@ def order(key) -> tuple:
     return tuple((rank.get(k, len(rank)), str(k)) for k in key)
 
 
+def best_table(cells) -> tuple[list[str], list[list[str]]]:
+    """(headers, rows) of ``cells`` (`cellstore.collect`'s current items): a row per family, a
+    column per scenario, each entry the held count of the family's best controller there (most
+    held, then most reached) and that controller (shaping: energy shaping, pump: energy swing-up
+    + LQR, MPPI: MPPI + LQR); '-' where no cell ran."""
+    short = {"energy-shaping": "shaping", "swingup-lqr": "pump", "mppi-lqr": "MPPI"}
+    best = {}
+    for c in cells:
+        r = c["row"]
+        key, score = (r["family"], r["scenario"]), (r["held"], r["reached"])
+        if key not in best or score > best[key][0]:
+            best[key] = (score, r)
+    scenarios = sorted({k[1] for k in best}, key=lambda s: order((s,)))
+    families = sorted({k[0] for k in best}, key=lambda f: order((f,)))
+    rows = []
+    for f in families:
+        rows.append([f] + ["-" if (f, s) not in best else
+                           "{held}/{n} ".format(**best[f, s][1]) +
+                           short.get(best[f, s][1]["controller"], best[f, s][1]["controller"])
+                           for s in scenarios])
+    return ["family", *(f"`{s}`" for s in scenarios)], rows
+
+
+def timing(store, cells) -> str:
+    """One sentence on when and where ``cells`` ran: the span from the first one's start to the
+    last one's end, the cells' own time, the processors, and the control sweeps' wall times."""
+    import time as _time
+
+    from symoden_bench import store as _store
+    t0, t1 = min(c["started"] for c in cells), max(c["finished_at"] for c in cells)
+    cpus = sorted({((c["provenance"] or {}).get("machine") or {}).get("cpu", "?") for c in cells})
+    sweeps = [sw for sw in _store.info(store).get("sweeps", [])
+              if sw.get("preset") == _store.CONTROL_BENCH and "wall_s" in sw]
+    day = _time.strftime("%Y-%m-%d %H:%M", _time.gmtime(t0))
+    text = (f"The {len(cells)} cells ran from {day} UTC for {t1 - t0:,.0f} s (first start to "
+            f"last end), {sum(c['wall_s'] for c in cells):,.0f} s of cell time, on "
+            f"{', '.join(cpus)}")
+    if sweeps:
+        walls = " + ".join(f"{sw['wall_s']:,.0f}" for sw in sweeps)
+        text += f"; the control-bench calls' phases took {walls} s (store.json)"
+    return text + "."
+
+
 def not_run(store, keys) -> list[dict]:
     """The cells the store's control sweeps could not run (missing model, refused), once each
     (a refusal over a missing model), leaving out those with a finished cell (``keys``)."""
@@ -111,8 +154,12 @@ def sections(store, out, video: bool = True) -> tuple[list, dict]:
         "others": [{k: i[k] for k in ("id", "status", "reason")} |
                    {"superseded": i["status"] == "finished"} for i in others]}
     if current:
+        parts.append(("p", timing(store, current)))
         out.mkdir(parents=True, exist_ok=True)
         parts.append(("table", (list(HEADERS), table_rows(current), None)))
+        parts += [("p", "Held, per family and scenario, by the family's best controller "
+                        "(shaping: energy shaping; pump: energy swing-up + LQR; MPPI: MPPI + "
+                        "LQR):"), ("table", (*best_table(current), None))]
         parts.append(("figure", ("Held (dark, with its 95% Wilson interval) and reached (light) "
                                  "per cell", success_figure([i["row"] for i in current],
                                                             out / "control-success.png"))))
