@@ -14,11 +14,14 @@ from symoden_bench import store as store_
 
 
 def table_md(headers, rows, marks=None) -> str:
-    """A Markdown table; a cell marked ``best`` is bold."""
-    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    """A Markdown table; a cell marked ``best`` is bold; a ``|`` in a cell is escaped (``peak
+    |u|`` stays one column)."""
+    def esc(c):
+        return str(c).replace("|", r"\|")
+    lines = ["| " + " | ".join(map(esc, headers)) + " |", "|" + "---|" * len(headers)]
     for i, r in enumerate(rows):
         m = marks[i] if marks else [None] * len(r)
-        lines.append("| " + " | ".join(f"**{c}**" if k == "best" else str(c)
+        lines.append("| " + " | ".join(f"**{esc(c)}**" if k == "best" else esc(c)
                                        for c, k in zip(r, m)) + " |")
     return "\n".join(lines)
 

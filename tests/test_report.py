@@ -216,3 +216,10 @@ def test_control_results_and_videos_are_reported(store, tmp_path):
               json.loads((out / "results.json").read_text())["control"]}
     assert videos == {"pendulum-swingup": [f"runs/{run.name}/pendulum-swingup.gif"],
                       "pendulum-swingup-Kd3": [f"runs/{run.name}/pendulum-swingup-Kd3.gif"]}
+
+
+def test_a_markdown_table_keeps_a_pipe_inside_its_cell():
+    # "peak |u|" heads a column of the control table: unescaped, its pipes split it in three
+    from symoden_bench import markup
+    lines = markup.table_md(["peak |u|", "held"], [["|2.0|", "20/20"]]).splitlines()
+    assert [len(re.split(r"(?<!\\)\|", line)) for line in lines] == [4, 4, 4]
