@@ -257,3 +257,21 @@ def test_a_robustness_scenario_runs_each_familys_best_nominal_controller(tmp_pat
                      **kw)
     assert [(r["scenario"], r["controller"]) for r in both if r["scenario"].endswith("push")] == [
         ("pendulum-swingup-u2-push", fastest)]
+
+
+def test_the_best_table_names_each_controller_that_ties_and_keeps_variants_apart():
+    # the README's control table: a family's best controller per scenario by held, then reached;
+    # two that tie are both named (the table must not pick one at random), and a robustness
+    # variant is not a nominal scenario
+    from symoden_bench.closedloop import page
+    counts = [("pendulum-swingup-u2", "mppi-lqr", 20, 20),
+              ("pendulum-swingup-u2", "swingup-lqr", 20, 20),
+              ("cartpole-swingup", "mppi-lqr", 19, 13), ("cartpole-swingup", "swingup-lqr", 20, 20),
+              ("cartpole-swingup-plant120", "swingup-lqr", 3, 1)]
+    cells = [{"key": (s, "symoden", c), "row": {"scenario": s, "family": "symoden",
+                                                "controller": c, "reached": r, "held": h, "n": 20}}
+             for s, c, r, h in counts]
+    nominal = [c for c in cells if page.is_nominal(c)]
+    assert len(nominal) == 4
+    assert page.best_table(nominal) == (["family", "`pendulum-swingup-u2`", "`cartpole-swingup`"],
+                                        [["symoden", "20/20 pump, MPPI", "20/20 pump"]])

@@ -1,7 +1,9 @@
 """The committed reference stores (docs/results/paper, tau, hnn, hnn-wd0, quick): each holds
 exactly its preset's runs, each finished run keeps its model and no checkpoint, and the report
 rebuilt from the store has the committed report's tables (and the README the paper store's
-headline table); the quick store's control cells are what a new user's `run quick` gives."""
+headline table); the quick store's control cells are what a new user's `run quick` gives; the
+control store (docs/results/control) is of one clean commit, its cells name their models' files,
+its report rebuilds, and the README, home page and control page show its table."""
 
 import json
 from pathlib import Path
@@ -93,3 +95,54 @@ def test_the_readme_and_home_page_show_the_paper_stores_headline_table(page):
     table = report.reference_table(RESULTS / "paper", _preset("paper"))
     assert table in page.read_text(), \
         f"{page.name}'s reference table is stale: python docs/results/paper/readme_table.py --write"
+
+
+def _control_cells():
+    from symoden_bench.closedloop import cellstore
+    return [c for c in cellstore.collect(RESULTS / "control") if c["current"]]
+
+
+def test_the_control_stores_cells_are_of_one_clean_commit_and_name_their_models_file():
+    # docs/results/control: its 42 nominal cells are one control-bench call, its robustness cells
+    # later calls, all at one clean commit; a cell's model is the file its SHA-256 names, in the
+    # store its spec names (the paper store's seed-0 runs, control-models)
+    from symoden_bench.closedloop import cellstore, page
+    cells = _control_cells()
+    assert sum(page.is_nominal(c) for c in cells) >= 42
+    code = {(c["provenance"]["code"]["git_commit"], c["provenance"]["code"]["git_dirty"])
+            for c in cells}
+    assert len(code) == 1 and next(iter(code))[1] is False, code
+    for c in cells:
+        model = c["spec"]["model"]
+        if c["key"][1] == "truth":
+            assert model is None
+            continue
+        d = cellstore.model_folder(model, home=RESULTS / "control")
+        assert store.file_sha256(d / "model.pt") == model["sha256"], c["id"]
+
+
+@pytest.mark.parametrize("scenario", ["pendulum-swingup", "cartpole-fa-upright",
+                                      "acrobot-fa-upright"])
+def test_learned_symoden_and_the_truth_hold_the_fully_actuated_scenarios(scenario):
+    # the benchmark's claim for the fully-actuated scenarios: the energy-shaping law from
+    # SymODEN's learned M^-1, V and g holds at least 19 of the 20 starts, as the true model's does
+    held = {c["key"][1]: c["row"]["held"] for c in _control_cells()
+            if c["key"][0] == scenario and c["key"][2] == "energy-shaping"}
+    assert held["truth"] >= 19 and held["symoden"] >= 19, held
+
+
+def test_the_control_report_rebuilds_from_the_store_with_the_same_tables(tmp_path):
+    committed = (RESULTS / "control" / "report" / "report.md").read_text()
+    rebuilt = (report.write(RESULTS / "control", tmp_path / "report", video=False) /
+               "report.md").read_text()
+    assert _tables(rebuilt) == _tables(committed)
+
+
+@pytest.mark.parametrize("page", [*PAGES, ROOT / "docs" / "control.md"], ids=lambda p: p.name)
+def test_the_readme_home_page_and_control_page_show_the_control_stores_table(page):
+    from symoden_bench import markup
+    from symoden_bench.closedloop import page as control_page
+    table = markup.table_md(*control_page.best_table(
+        [c for c in _control_cells() if control_page.is_nominal(c)]))
+    assert table in page.read_text(), \
+        f"{page.name}'s control table is stale: python docs/results/control/readme_table.py --write"

@@ -63,25 +63,35 @@ def order(key) -> tuple:
     return tuple((rank.get(k, len(rank)), str(k)) for k in key)
 
 
+def is_nominal(cell) -> bool:
+    """Whether ``cell`` (`cellstore.collect`'s item) is of a nominal scenario, not a robustness
+    variant of one (a scenario unknown to the registry counts as nominal)."""
+    from symoden_bench.closedloop.scenarios import SCENARIOS
+    s = SCENARIOS.get(cell["key"][0])
+    return s is None or s.nominal is None
+
+
 def best_table(cells) -> tuple[list[str], list[list[str]]]:
     """(headers, rows) of ``cells`` (`cellstore.collect`'s current items): a row per family, a
     column per scenario, each entry the held count of the family's best controller there (most
     held, then most reached) and that controller (shaping: energy shaping, pump: energy swing-up
-    + LQR, MPPI: MPPI + LQR); '-' where no cell ran."""
+    + LQR, MPPI: MPPI + LQR; controllers that tie, each); '-' where no cell ran."""
     short = {"energy-shaping": "shaping", "swingup-lqr": "pump", "mppi-lqr": "MPPI"}
     best = {}
-    for c in cells:
+    for c in sorted(cells, key=lambda c: order(c["key"])):
         r = c["row"]
         key, score = (r["family"], r["scenario"]), (r["held"], r["reached"])
         if key not in best or score > best[key][0]:
-            best[key] = (score, r)
+            best[key] = (score, r, [r["controller"]])
+        elif score == best[key][0]:
+            best[key][2].append(r["controller"])
     scenarios = sorted({k[1] for k in best}, key=lambda s: order((s,)))
     families = sorted({k[0] for k in best}, key=lambda f: order((f,)))
     rows = []
     for f in families:
         rows.append([f] + ["-" if (f, s) not in best else
                            "{held}/{n} ".format(**best[f, s][1]) +
-                           short.get(best[f, s][1]["controller"], best[f, s][1]["controller"])
+                           ", ".join(short.get(c, c) for c in best[f, s][2])
                            for s in scenarios])
     return ["family", *(f"`{s}`" for s in scenarios)], rows
 
@@ -157,9 +167,12 @@ def sections(store, out, video: bool = True) -> tuple[list, dict]:
         parts.append(("p", timing(store, current)))
         out.mkdir(parents=True, exist_ok=True)
         parts.append(("table", (list(HEADERS), table_rows(current), None)))
-        parts += [("p", "Held, per family and scenario, by the family's best controller "
-                        "(shaping: energy shaping; pump: energy swing-up + LQR; MPPI: MPPI + "
-                        "LQR):"), ("table", (*best_table(current), None))]
+        nominal = [i for i in current if is_nominal(i)]
+        shifted = [i for i in current if not is_nominal(i)]
+        parts.append(("p", "Held, per family and scenario, by the family's best controller "
+                           "(shaping: energy shaping; pump: energy swing-up + LQR; MPPI: MPPI + "
+                           "LQR; controllers that tie, each):"))
+        parts += [("table", (*best_table(cells), None)) for cells in (nominal, shifted) if cells]
         parts.append(("figure", ("Held (dark, with its 95% Wilson interval) and reached (light) "
                                  "per cell", success_figure([i["row"] for i in current],
                                                             out / "control-success.png"))))
