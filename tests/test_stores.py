@@ -140,9 +140,7 @@ def test_the_control_report_rebuilds_from_the_store_with_the_same_tables(tmp_pat
 
 @pytest.mark.parametrize("page", [*PAGES, ROOT / "docs" / "control.md"], ids=lambda p: p.name)
 def test_the_readme_home_page_and_control_page_show_the_control_stores_table(page):
-    from symoden_bench import markup
     from symoden_bench.closedloop import page as control_page
-    table = markup.table_md(*control_page.best_table(
-        [c for c in _control_cells() if control_page.is_nominal(c)]))
+    table = control_page.headline_table(RESULTS / "control")
     assert table in page.read_text(), \
         f"{page.name}'s control table is stale: python docs/results/control/readme_table.py --write"

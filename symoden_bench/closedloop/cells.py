@@ -47,6 +47,9 @@ from symoden_bench.solvers import rk4_step
 N_DEFAULT = 20
 """Initial states per cell (seeds 0 ... N - 1)."""
 
+CELL_THREADS = 1
+"""Torch threads a cell runs on, whatever its caller's: comparable step times."""
+
 REFERENCE_STORE = "docs/results/paper"
 """The paper-settings store whose seed-0 runs are the reference models."""
 
@@ -425,7 +428,7 @@ def run_cell(scenario: Scenario | str, family: str, controller_name: str, model=
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise BenchError(f"n must be an integer >= 1, got {n!r}")
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)             # every cell on one thread: comparable step times
+    torch.set_num_threads(CELL_THREADS)
     try:
         cm = control_model(s, family, model)
         try:

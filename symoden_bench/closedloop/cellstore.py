@@ -24,11 +24,12 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from symoden_bench import store as _store
 from symoden_bench._io import atomic_path, read_json, write_json
 from symoden_bench.closedloop import cells
-from symoden_bench.closedloop.cells import (MPC_DTYPE, Cell, ModelRun, Trace,
+from symoden_bench.closedloop.cells import (CELL_THREADS, MPC_DTYPE, Cell, ModelRun, Trace,
                                             TrainingSupport, committed, jsonable, run_cell)
 from symoden_bench.closedloop.episode import Episodes
 from symoden_bench.closedloop.scenarios import SCENARIOS, Scenario
@@ -150,8 +151,7 @@ def execute(spec: dict, run_dir: str, threads: int) -> dict:
             shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json(run_dir / "spec.json", spec)
-    import torch
-    torch.set_num_threads(1)              # as `run_cell` will: the provenance says what ran
+    torch.set_num_threads(CELL_THREADS)   # as `run_cell` will: the provenance says what ran
     write_json(run_dir / "provenance.json", provenance.record("cpu"))
     t0 = time.time()
     result = {"id": c.id, "started": t0}
@@ -212,9 +212,8 @@ def collect(store) -> list[dict]:
     ``key`` (scenario, family, controller), ``status`` (as `symoden_bench.store.read_run` reads
     it: finished, failed, unfinished, damaged, mismatched), ``reason``, ``row`` and ``extra``
     (finished cells), ``spec``, ``provenance``, ``started``, ``wall_s``, ``finished_at`` (s since
-the epoch); and ``current``: whether it is
-    the latest finished cell of its key (a cell re-run with another model or setting is a new
-    record; the report shows the latest)."""
+    the epoch); and ``current``: whether it is the latest finished cell of its key (a cell re-run
+    with another model or setting is a new record; the report shows the latest)."""
     out = []
     for d in _store.run_dirs(store):
         spec = read_json(d / "spec.json")

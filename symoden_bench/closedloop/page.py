@@ -96,6 +96,15 @@ def best_table(cells) -> tuple[list[str], list[list[str]]]:
     return ["family", *(f"`{s}`" for s in scenarios)], rows
 
 
+def headline_table(store) -> str:
+    """The Markdown of `best_table` over the current cells of ``store``'s nominal scenarios: the
+    control table of the README, the docs' home page and docs/control.md."""
+    from symoden_bench import markup
+    from symoden_bench.closedloop import cellstore
+    return markup.table_md(*best_table([c for c in cellstore.collect(store)
+                                        if c["current"] and is_nominal(c)]))
+
+
 def timing(store, cells) -> str:
     """One sentence on when and where ``cells`` ran: the span from the first one's start to the
     last one's end, the cells' own time, the processors, and the control sweeps' wall times."""

@@ -14,18 +14,13 @@ from pathlib import Path
 import imageio.v3 as iio
 
 from symoden_bench import markup
-from symoden_bench.closedloop import cellstore, page
+from symoden_bench.closedloop import page
 
 STORE = Path(__file__).resolve().parent        # docs/results/control
 ROOT = STORE.parents[2]                         # the repository
 PAGES = (ROOT / "README.md", ROOT / "docs" / "index.md", ROOT / "docs" / "control.md")
 HEADLINE = "cartpole-swingup"
 PICTURE = ROOT / "docs" / "img" / f"control-{HEADLINE}-last-frame.png"
-
-
-def table() -> str:
-    return markup.table_md(*page.best_table([c for c in cellstore.collect(STORE)
-                                             if c["current"] and page.is_nominal(c)]))
 
 
 def last_frame(video: Path):
@@ -38,7 +33,7 @@ def last_frame(video: Path):
 
 
 if __name__ == "__main__":
-    text = table()
+    text = page.headline_table(STORE)
     if "--write" in sys.argv:
         for p in PAGES:
             markup.write_block(p, "control-table", text)
