@@ -66,3 +66,33 @@ def test_without_the_rl_extra_the_row_says_what_to_install_in_one_line(monkeypat
     with pytest.raises(ImportError, match=r'needs shimmy: pip install .*"\.\[rl\]"') as e:
         sac.train("pendulum-swingup-u2", tmp_path / "sac", steps=10)
     assert "\n" not in str(e.value) and not (tmp_path / "sac").exists()   # nothing made
+
+
+def test_a_learned_model_of_each_swing_up_trains_on_6080_transitions():
+    # the paper's table: 64 initial conditions x 5 constant controls x 19 steps of 20 points
+    for name in ("pendulum-swingup-u2", "cartpole-swingup", "acrobot-swingup"):
+        assert sac.learned_transitions(scenarios.get(name).model_task) == 64 * 5 * 19 == 6080
+
+
+def test_the_report_sets_the_policys_steps_beside_a_learned_models_data(trained, tmp_path):
+    from symoden_bench.closedloop import page
+    ep = sac.episodes(trained)
+    model = {"store": str(trained.parent), "run": trained.name, "sha256": "-"}
+    row = {"scenario": SHORT.name, "family": "sac", "controller": "policy", "n": 3, "reached": 1,
+           "held": 0, "mean_return": 4.0}
+    truth = dict(row, family="truth", controller="swingup-lqr", held=3, mean_return=12.5)
+    cells_ = [{"key": (SHORT.name, "sac", "policy"), "row": row, "extra": {"env_steps": 150},
+               "spec": {"model": model}},
+              {"key": (SHORT.name, "truth", "swingup-lqr"), "row": truth, "extra": {},
+               "spec": {"model": None}}]
+    parts = page.model_free(tmp_path, cells_, tmp_path)
+    (headers, rows, _), = [p[1] for p in parts if p[0] == "table"]
+    got = dict(zip(headers, rows[0]))
+    assert (got["environment steps"], got["a learned model's transitions"], got["ratio"]) == (
+        "150", "6,080", "0.025x")                                 # 150 / 6,080
+    assert (got["held"], got["mean return"]) == ("0/3", "4.0")
+    assert float(got["training's last 20 returns"]) == pytest.approx(ep["return"][-20:].mean(),
+                                                                     abs=0.05)
+    (_, png), = [p[1] for p in parts if p[0] == "figure"]
+    assert png == tmp_path / "sac-learning-curves.png" and png.read_bytes()[:4] == b"\x89PNG"
+    assert page.model_free(tmp_path, cells_[1:], tmp_path) == []     # no policy, no section

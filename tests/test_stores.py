@@ -105,8 +105,9 @@ def _control_cells():
 def test_the_control_stores_cells_are_of_one_clean_commit_and_name_their_models_file():
     # docs/results/control: its 42 nominal cells are one control-bench call, its robustness cells
     # later calls, all at one clean commit; a cell's model is the file its SHA-256 names, in the
-    # store its spec names (the paper store's seed-0 runs, control-models)
+    # store its spec names (the paper store's seed-0 runs, control-models, the SAC policies)
     from symoden_bench.closedloop import cellstore, page
+    from symoden_bench.closedloop.cells import ModelRun
     cells = _control_cells()
     assert sum(page.is_nominal(c) for c in cells) >= 42
     code = {(c["provenance"]["code"]["git_commit"], c["provenance"]["code"]["git_dirty"])
@@ -118,7 +119,8 @@ def test_the_control_stores_cells_are_of_one_clean_commit_and_name_their_models_
             assert model is None
             continue
         d = cellstore.model_folder(model, home=RESULTS / "control")
-        assert store.file_sha256(d / "model.pt") == model["sha256"], c["id"]
+        f = ModelRun(d, c["key"][1], None, True).file             # model.pt or sac.zip
+        assert store.file_sha256(f) == model["sha256"], c["id"]
 
 
 @pytest.mark.parametrize("scenario", ["pendulum-swingup", "cartpole-fa-upright",

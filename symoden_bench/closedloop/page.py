@@ -185,6 +185,7 @@ def sections(store, out, video: bool = True) -> tuple[list, dict]:
         parts.append(("figure", ("Held (dark, with its 95% Wilson interval) and reached (light) "
                                  "per cell", success_figure([i["row"] for i in current],
                                                             out / "control-success.png"))))
+        parts += model_free(store, nominal, out)
     if skipped:
         parts += [("p", "Not run:"), ("ul", [f"{c['scenario']} / {c['family']} / "
                                              f"{c['controller']}: {c['why']}: {c['reason']}"
@@ -209,6 +210,62 @@ def sections(store, out, video: bool = True) -> tuple[list, dict]:
         else:
             parts.append(("p", f"(video {v})"))
     return parts, data
+
+
+MODEL_FREE_HEADERS = ("scenario", "environment steps", "a learned model's transitions", "ratio",
+                      "reached", "held", "mean return", "training's last 20 returns",
+                      "training wall (s)")
+"""The columns of the model-free table."""
+
+
+def model_free(store, nominal, out) -> list:
+    """The report's parts on the model-free cells among ``nominal`` (a SAC policy each): what it
+    trained on against a learned model's data, its score, and ``sac-learning-curves.png`` with the
+    truth's and SymODEN's best mean return on the same starts ([] without such cells)."""
+    from symoden_bench._io import read_json
+    from symoden_bench.closedloop import cellstore, sac
+    from symoden_bench.closedloop.cells import MODEL_FREE
+    free = [c for c in nominal if c["key"][1] in MODEL_FREE]
+    if not free:
+        return []
+    best = {}
+    for c in nominal:                              # each (scenario, family)'s best cell
+        r = c["row"]
+        k = (r["scenario"], r["family"])
+        if k not in best or (r["held"], r["reached"]) > (best[k]["held"], best[k]["reached"]):
+            best[k] = r
+    rows, folders, references = [], [], {}
+    for c in free:
+        r, e = c["row"], c["extra"]
+        d = cellstore.model_folder(c["spec"]["model"], home=store)
+        status = read_json(d / "status.json") or {}               # {}: the folder is absent
+        cfg = (read_json(d / "config.json") or {}).get("config", {})
+        learned = sac.learned_transitions(cfg["task"]) if cfg else None
+        last = (sac.episodes(d)["return"][-20:].mean() if any(d.glob("*monitor.csv"))
+                else None)
+        rows.append([r["scenario"], f"{e['env_steps']:,}", _fmt(learned, ","),
+                     "-" if learned is None else f"{e['env_steps'] / learned:.2g}x",
+                     f"{r['reached']}/{r['n']}", f"{r['held']}/{r['n']}",
+                     _fmt(r["mean_return"], ".1f"), _fmt(last, ".1f"),
+                     _fmt(status.get("wall_s"), ",.0f")])
+        if cfg and last is not None:
+            folders.append(d)
+            references[d] = {f"{f} ({best[r['scenario'], f]['controller']})":
+                             best[r["scenario"], f]["mean_return"]
+                             for f in ("truth", "symoden") if (r["scenario"], f) in best}
+    parts = [("h2", "Control: the model-free reference (SAC)"),
+             ("p", "Stable-Baselines3's SAC trained on each swing-up's gymnasium id (the same "
+                   "reward, limits and episode length), then scored as every cell. Environment "
+                   "steps: what it trained on; a learned model's transitions: what a model of "
+                   "the paper's table trains on (initial conditions x controls x steps). Mean "
+                   "return: over the cell's starts; the training's: its last 20 episodes."),
+             ("table", (list(MODEL_FREE_HEADERS), rows, None))]
+    if folders:
+        parts.append(("figure", (
+            "SAC's training episodes' return against the environment steps it consumed, beside "
+            "the mean return of the truth's and SymODEN's best controllers on the cell's starts",
+            sac.learning_curves(folders, Path(out) / "sac-learning-curves.png", references))))
+    return parts
 
 
 def assets(out, traces, video: bool = True) -> tuple[dict, dict]:

@@ -117,24 +117,54 @@ def episodes(folder) -> dict:
     return {"return": rows[:, 0], "length": length, "steps": np.cumsum(length)}
 
 
-def learning_curve(folder) -> Path:
-    """``learning-curve.png``: each training episode's return against the environment steps,
-    with the id's reward_threshold."""
-    from symoden_bench._io import atomic_path
-    from symoden_bench.plots import _pyplot
+def learned_transitions(task, n_train: int = 64) -> int:
+    """The transitions a learned model of ``task`` trains on from ``n_train`` initial conditions
+    (the paper's table: 64): n_train x controls x (points - 1), 64 x 5 x 19 = 6,080 for each
+    swing-up's task."""
+    from symoden_bench import tasks
+    t = tasks.get(task)
+    return n_train * len(t.controls) * (t.points - 1)
+
+
+def _draw(ax, folder, references=None) -> None:
     cfg = json.loads((Path(folder) / "config.json").read_text())["config"]
     ep = episodes(folder)
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.0, 3.2), constrained_layout=True)
-    ax.plot(ep["steps"], ep["return"], ".", ms=3, color="C0", label="training episode")
+    ax.plot(ep["steps"], ep["return"], ".", ms=2, color="C0", alpha=0.5, label="training episode")
+    k = min(20, len(ep["return"]))
+    if k > 1:                                    # the mean of the last k episodes at each end
+        mean = np.convolve(ep["return"], np.ones(k) / k, mode="valid")
+        ax.plot(ep["steps"][k - 1:], mean, color="C0", lw=1.2, label=f"mean of {k}")
     ax.axhline(cfg["episode_steps"] / 2, color="k", lw=0.8, ls="--", label="reward threshold")
-    ax.set(xlabel="environment steps", ylabel="return", title=f"SAC, {cfg['scenario']}")
-    ax.legend(fontsize=7)
-    path = Path(folder) / "learning-curve.png"
-    with atomic_path(path) as tmp:
+    ax.axvline(learned_transitions(cfg["task"]), color="C2", lw=0.8, ls=":",
+               label="a learned model's data")
+    for i, (label, value) in enumerate((references or {}).items()):
+        ax.axhline(value, color=f"C{3 + i}", lw=0.9, label=label)
+    ax.set(xscale="log", xlabel="environment steps", ylabel="return",
+           title=f"SAC, {cfg['scenario']}")
+    ax.legend(fontsize=6)
+
+
+def learning_curve(folder) -> Path:
+    """``learning-curve.png``: each training episode's return against the environment steps,
+    with the id's reward_threshold and a learned model's transitions (`learned_transitions`)."""
+    return learning_curves([folder], Path(folder) / "learning-curve.png")
+
+
+def learning_curves(folders, path, references=None) -> Path:
+    """One panel per SAC folder (as `learning_curve`) side by side at ``path``; ``references``:
+    folder -> {label: return} drawn as lines (the evaluation's mean return of other cells)."""
+    from symoden_bench._io import atomic_path
+    from symoden_bench.plots import _pyplot
+    plt = _pyplot()
+    folders = list(folders)
+    fig, axes = plt.subplots(1, len(folders), figsize=(5.0 * len(folders), 3.2), squeeze=False,
+                             constrained_layout=True)
+    for ax, folder in zip(axes[0], folders):
+        _draw(ax, folder, (references or {}).get(folder))
+    with atomic_path(Path(path)) as tmp:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    return path
+    return Path(path)
 
 
 class Policy:
