@@ -74,6 +74,17 @@ def test_a_learned_model_of_each_swing_up_trains_on_6080_transitions():
         assert sac.learned_transitions(scenarios.get(name).model_task) == 64 * 5 * 19 == 6080
 
 
+def test_steps_to_90_percent_is_where_20_episodes_in_a_row_first_average_it(tmp_path):
+    # 20 episodes of return 0, then 20 of return 10, each 10 steps: the window ending at episode
+    # j (0-based) averages 10 (j - 19) / 20, first >= 9 at j = 37, after 38 x 10 steps
+    rows = "\n".join(f"{0.0 if i < 20 else 10.0},10,{i}" for i in range(40))
+    (tmp_path / "monitor.monitor.csv").write_text(f"#{{}}\nr,l,t\n{rows}\n")
+    assert sac.steps_to(tmp_path) == 380
+    assert sac.steps_to(tmp_path, fraction=1.0) == 400
+    (tmp_path / "monitor.monitor.csv").write_text("#{}\nr,l,t\n" + rows[:rows.index("\n")])
+    assert sac.steps_to(tmp_path) is None                               # fewer than 20
+
+
 def test_the_report_sets_the_policys_steps_beside_a_learned_models_data(trained, tmp_path):
     from symoden_bench.closedloop import page
     ep = sac.episodes(trained)
@@ -90,6 +101,7 @@ def test_the_report_sets_the_policys_steps_beside_a_learned_models_data(trained,
     got = dict(zip(headers, rows[0]))
     assert (got["environment steps"], got["a learned model's transitions"], got["ratio"]) == (
         "150", "6,080", "0.025x")                                 # 150 / 6,080
+    assert got["to 90% of its final return"] == "-"                  # 7 episodes: under 20
     assert (got["held"], got["mean return"]) == ("0/3", "4.0")
     assert float(got["training's last 20 returns"]) == pytest.approx(ep["return"][-20:].mean(),
                                                                      abs=0.05)

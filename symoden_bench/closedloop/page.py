@@ -212,9 +212,9 @@ def sections(store, out, video: bool = True) -> tuple[list, dict]:
     return parts, data
 
 
-MODEL_FREE_HEADERS = ("scenario", "environment steps", "a learned model's transitions", "ratio",
-                      "reached", "held", "mean return", "training's last 20 returns",
-                      "training wall (s)")
+MODEL_FREE_HEADERS = ("scenario", "environment steps", "to 90% of its final return",
+                      "a learned model's transitions", "ratio", "reached", "held", "mean return",
+                      "training's last 20 returns", "training wall (s)")
 """The columns of the model-free table."""
 
 
@@ -228,12 +228,13 @@ def model_free(store, nominal, out) -> list:
     free = [c for c in nominal if c["key"][1] in MODEL_FREE]
     if not free:
         return []
-    best = {}
-    for c in nominal:                              # each (scenario, family)'s best cell
+    best = {}              # each (scenario, family)'s best cell: held, reached, then return
+    for c in nominal:
         r = c["row"]
-        k = (r["scenario"], r["family"])
-        if k not in best or (r["held"], r["reached"]) > (best[k]["held"], best[k]["reached"]):
-            best[k] = r
+        k, score = (r["scenario"], r["family"]), (r["held"], r["reached"], r["mean_return"])
+        if k not in best or score > best[k][0]:
+            best[k] = (score, r)
+    best = {k: r for k, (_, r) in best.items()}
     rows, folders, references = [], [], {}
     for c in free:
         r, e = c["row"], c["extra"]
@@ -241,9 +242,10 @@ def model_free(store, nominal, out) -> list:
         status = read_json(d / "status.json") or {}               # {}: the folder is absent
         cfg = (read_json(d / "config.json") or {}).get("config", {})
         learned = sac.learned_transitions(cfg["task"]) if cfg else None
-        last = (sac.episodes(d)["return"][-20:].mean() if any(d.glob("*monitor.csv"))
-                else None)
-        rows.append([r["scenario"], f"{e['env_steps']:,}", _fmt(learned, ","),
+        logged = any(d.glob("*monitor.csv"))
+        last = sac.episodes(d)["return"][-20:].mean() if logged else None
+        rows.append([r["scenario"], f"{e['env_steps']:,}",
+                     _fmt(sac.steps_to(d) if logged else None, ","), _fmt(learned, ","),
                      "-" if learned is None else f"{e['env_steps'] / learned:.2g}x",
                      f"{r['reached']}/{r['n']}", f"{r['held']}/{r['n']}",
                      _fmt(r["mean_return"], ".1f"), _fmt(last, ".1f"),
@@ -256,8 +258,10 @@ def model_free(store, nominal, out) -> list:
     parts = [("h2", "Control: the model-free reference (SAC)"),
              ("p", "Stable-Baselines3's SAC trained on each swing-up's gymnasium id (the same "
                    "reward, limits and episode length), then scored as every cell. Environment "
-                   "steps: what it trained on; a learned model's transitions: what a model of "
-                   "the paper's table trains on (initial conditions x controls x steps). Mean "
+                   "steps: what it trained on, and until the mean return of 20 training "
+                   "episodes in a row first reached 90% of the last 20's; a learned model's "
+                   "transitions: what a model of the paper's table trains on (initial "
+                   "conditions x controls x steps); ratio: the first over the last. Mean "
                    "return: over the cell's starts; the training's: its last 20 episodes."),
              ("table", (list(MODEL_FREE_HEADERS), rows, None))]
     if folders:

@@ -117,6 +117,17 @@ def episodes(folder) -> dict:
     return {"return": rows[:, 0], "length": length, "steps": np.cumsum(length)}
 
 
+def steps_to(folder, fraction: float = 0.9, k: int = 20) -> int | None:
+    """The environment steps SAC took until the mean return of k training episodes in a row
+    first reached ``fraction`` of the last k's (None: fewer than k episodes, or a final mean
+    <= 0)."""
+    ep = episodes(folder)
+    if len(ep["return"]) < k or ep["return"][-k:].mean() <= 0:
+        return None
+    mean = np.convolve(ep["return"], np.ones(k) / k, mode="valid")
+    return int(ep["steps"][k - 1 + np.argmax(mean >= fraction * mean[-1])])
+
+
 def learned_transitions(task, n_train: int = 64) -> int:
     """The transitions a learned model of ``task`` trains on from ``n_train`` initial conditions
     (the paper's table: 64): n_train x controls x (points - 1), 64 x 5 x 19 = 6,080 for each
