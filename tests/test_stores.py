@@ -143,6 +143,9 @@ def test_the_control_report_rebuilds_from_the_store_with_the_same_tables(tmp_pat
 @pytest.mark.parametrize("page", [*PAGES, ROOT / "docs" / "control.md"], ids=lambda p: p.name)
 def test_the_readme_home_page_and_control_page_show_the_control_stores_table(page):
     from symoden_bench.closedloop import page as control_page
-    table = control_page.headline_table(RESULTS / "control")
-    assert table in page.read_text(), \
-        f"{page.name}'s control table is stale: python docs/results/control/readme_table.py --write"
+    tables = [control_page.headline_table(RESULTS / "control")]
+    if page.name == "control.md":                 # and the robustness variants' table
+        tables.append(control_page.headline_table(RESULTS / "control", robustness=True))
+    for table in tables:
+        assert table in page.read_text(), f"{page.name}'s control table is stale: python " \
+                                          f"docs/results/control/readme_table.py --write"

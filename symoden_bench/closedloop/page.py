@@ -96,13 +96,14 @@ def best_table(cells) -> tuple[list[str], list[list[str]]]:
     return ["family", *(f"`{s}`" for s in scenarios)], rows
 
 
-def headline_table(store) -> str:
-    """The Markdown of `best_table` over the current cells of ``store``'s nominal scenarios: the
-    control table of the README, the docs' home page and docs/control.md."""
+def headline_table(store, robustness: bool = False) -> str:
+    """The Markdown of `best_table` over the current cells of ``store``'s nominal scenarios (the
+    control table of the README, the docs' home page and docs/control.md), or with
+    ``robustness`` over its robustness variants (docs/control.md's robustness table)."""
     from symoden_bench import markup
     from symoden_bench.closedloop import cellstore
     return markup.table_md(*best_table([c for c in cellstore.collect(store)
-                                        if c["current"] and is_nominal(c)]))
+                                        if c["current"] and is_nominal(c) != robustness]))
 
 
 def timing(store, cells) -> str:

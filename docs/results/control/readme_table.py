@@ -2,7 +2,8 @@
 the committed control store (this script's folder), or write it with ``--write`` between the
 `<!-- control-table -->` markers of the README, the docs' home page and docs/control.md, with the
 home page's picture: the last frame of the store's cartpole swing-up video (every cell's attempt
-from initial state 0, one tile each).
+from initial state 0, one tile each); and the robustness table (the same over the robustness
+variants) between docs/control.md's `<!-- robustness-table -->` markers.
 
     python docs/results/control/readme_table.py [--write]
 
@@ -38,4 +39,5 @@ if __name__ == "__main__":
         for p in PAGES:
             markup.write_block(p, "control-table", text)
         iio.imwrite(PICTURE, last_frame(STORE / "report" / f"video-{HEADLINE}.mp4"))
+        markup.write_block(PAGES[-1], "robustness-table", page.headline_table(STORE, True))
     print(text)
