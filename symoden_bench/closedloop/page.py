@@ -181,7 +181,8 @@ def sections(store, out, video: bool = True) -> tuple[list, dict]:
         shifted = [i for i in current if not is_nominal(i)]
         parts.append(("p", "Held, per family and scenario, by the family's best controller "
                            "(shaping: energy shaping; pump: energy swing-up + LQR; MPPI: MPPI + "
-                           "LQR; controllers that tie, each):"))
+                           "LQR; policy: a model-free policy's own; controllers that tie, "
+                           "each):"))
         parts += [("table", (*best_table(cells), None)) for cells in (nominal, shifted) if cells]
         parts.append(("figure", ("Held (dark, with its 95% Wilson interval) and reached (light) "
                                  "per cell", success_figure([i["row"] for i in current],
