@@ -123,12 +123,13 @@ def test_the_fully_actuated_models_are_found_after_the_store(tmp_path):
     # replaces one, a run of another seed is no reference
     fa = _fake_run(tmp_path / "fa", "symoden", CHECKPOINT)
     _fake_run(tmp_path / "fa", "naive", CHECKPOINT, seed=1)
-    found = cells.find_models(store=None, fully_actuated=tmp_path / "fa" / "runs")
+    found = cells.find_models(store=None, fully_actuated=tmp_path / "fa" / "runs", sac=None)
     assert list(found) == [("pendulum-embed", "symoden")]
     assert found["pendulum-embed", "symoden"].path == fa and found[
         "pendulum-embed", "symoden"].reference
     given = _fake_run(tmp_path / "given", "symoden", CHECKPOINT)
-    found = cells.find_models(store=None, runs=[given], fully_actuated=tmp_path / "fa" / "runs")
+    found = cells.find_models(store=None, runs=[given], fully_actuated=tmp_path / "fa" / "runs",
+                              sac=None)
     assert found["pendulum-embed", "symoden"].path == given
     assert not found["pendulum-embed", "symoden"].reference
 

@@ -117,6 +117,11 @@ def episodes(folder) -> dict:
     return {"return": rows[:, 0], "length": length, "steps": np.cumsum(length)}
 
 
+def _running_mean(returns, k: int):
+    """The mean of each k returns in a row, (len(returns) - k + 1,)."""
+    return np.convolve(returns, np.ones(k) / k, mode="valid")
+
+
 def steps_to(folder, fraction: float = 0.9, k: int = 20) -> int | None:
     """The environment steps SAC took until the mean return of k training episodes in a row
     first reached ``fraction`` of the last k's (None: fewer than k episodes, or a final mean
@@ -124,7 +129,7 @@ def steps_to(folder, fraction: float = 0.9, k: int = 20) -> int | None:
     ep = episodes(folder)
     if len(ep["return"]) < k or ep["return"][-k:].mean() <= 0:
         return None
-    mean = np.convolve(ep["return"], np.ones(k) / k, mode="valid")
+    mean = _running_mean(ep["return"], k)
     return int(ep["steps"][k - 1 + np.argmax(mean >= fraction * mean[-1])])
 
 
@@ -142,9 +147,9 @@ def _draw(ax, folder, references=None) -> None:
     ep = episodes(folder)
     ax.plot(ep["steps"], ep["return"], ".", ms=2, color="C0", alpha=0.5, label="training episode")
     k = min(20, len(ep["return"]))
-    if k > 1:                                    # the mean of the last k episodes at each end
-        mean = np.convolve(ep["return"], np.ones(k) / k, mode="valid")
-        ax.plot(ep["steps"][k - 1:], mean, color="C0", lw=1.2, label=f"mean of {k}")
+    if k > 1:                                    # at each episode, the mean of its last k
+        ax.plot(ep["steps"][k - 1:], _running_mean(ep["return"], k), color="C0", lw=1.2,
+                label=f"mean of {k}")
     ax.axhline(cfg["episode_steps"] / 2, color="k", lw=0.8, ls="--", label="reward threshold")
     ax.axvline(learned_transitions(cfg["task"]), color="C2", lw=0.8, ls=":",
                label="a learned model's data")
