@@ -84,6 +84,8 @@ def _conforms(family, name, tmp_path):
     assert any(not torch.equal(a, b) for a, b in zip(before, model.parameters()))
 
     models.save(model, tmp_path / "m.pt")
+    models.save(model, tmp_path / ".m-x1y2.pt")      # as written atomically: same weights, bytes
+    assert (tmp_path / ".m-x1y2.pt").read_bytes() == (tmp_path / "m.pt").read_bytes()
     ckpt = torch.load(tmp_path / "m.pt", weights_only=True)
     assert ckpt["spec"]["family"] == family
     again = models.load(tmp_path / "m.pt")

@@ -226,7 +226,9 @@ def _one_run_store(tmp_path, extra=()):
 
 
 def _damaged(out: Path) -> dict:
-    return {d.name.split(".2")[0]: (d / "damaged.txt").read_text()
+    # a set-aside folder is <id>.<%Y%m%dT%H%M%S>[~k]: the id is all before the last dot (an id's
+    # hash may begin with "2", so splitting at ".2" cut a cell's id short, 1 time in 16)
+    return {d.name.rsplit(".", 1)[0]: (d / "damaged.txt").read_text()
             for d in (out / "damaged").iterdir()} if (out / "damaged").exists() else {}
 
 

@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import functools
 import importlib
+import io
 import os
 import sys
 from importlib import metadata
+from pathlib import Path
 
 import torch
 
@@ -215,8 +217,13 @@ def build_from_spec(spec: dict) -> VectorField:
 
 
 def save(model: VectorField, path) -> None:
-    """A checkpoint loadable with ``torch.load(path, weights_only=True)``."""
-    torch.save({"spec": model.spec(), "state_dict": model.state_dict()}, path)
+    """A checkpoint loadable with ``torch.load(path, weights_only=True)``; the same weights give
+    the same bytes, whatever the file is called."""
+    # torch.save to a path names the zip's records after the file (a temporary name when it is
+    # written atomically), so the same model got a new SHA-256, and its cells a new id, each time
+    buf = io.BytesIO()
+    torch.save({"spec": model.spec(), "state_dict": model.state_dict()}, buf)
+    Path(path).write_bytes(buf.getvalue())
 
 
 def load(path, map_location="cpu") -> VectorField:
