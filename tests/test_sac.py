@@ -79,10 +79,10 @@ def test_steps_to_90_percent_is_where_20_episodes_in_a_row_first_average_it(tmp_
     # j (0-based) averages 10 (j - 19) / 20, first >= 9 at j = 37, after 38 x 10 steps
     rows = "\n".join(f"{0.0 if i < 20 else 10.0},10,{i}" for i in range(40))
     (tmp_path / "monitor.monitor.csv").write_text(f"#{{}}\nr,l,t\n{rows}\n")
-    assert sac.steps_to(tmp_path) == 380
-    assert sac.steps_to(tmp_path, fraction=1.0) == 400
+    assert sac.steps_to(sac.episodes(tmp_path)) == 380
+    assert sac.steps_to(sac.episodes(tmp_path), fraction=1.0) == 400
     (tmp_path / "monitor.monitor.csv").write_text("#{}\nr,l,t\n" + rows[:rows.index("\n")])
-    assert sac.steps_to(tmp_path) is None                               # fewer than 20
+    assert sac.steps_to(sac.episodes(tmp_path)) is None                               # fewer than 20
 
 
 def test_the_report_sets_the_policys_steps_beside_a_learned_models_data(trained, tmp_path):

@@ -71,27 +71,35 @@ def is_nominal(cell) -> bool:
     return s is None or s.nominal is None
 
 
+def best_cells(cells, rank=lambda r: (r["held"], r["reached"])) -> dict:
+    """{(family, scenario): the rows of ``cells`` (`cellstore.collect`'s current items) that
+    rank first there by ``rank(row)``, ties in `order`}."""
+    best = {}
+    for c in sorted(cells, key=lambda c: order(c["key"])):
+        r = c["row"]
+        key, score = (r["family"], r["scenario"]), rank(r)
+        if key not in best or score > best[key][0]:
+            best[key] = (score, [r])
+        elif score == best[key][0]:
+            best[key][1].append(r)
+    return {k: rows for k, (_, rows) in best.items()}
+
+
 def best_table(cells) -> tuple[list[str], list[list[str]]]:
     """(headers, rows) of ``cells`` (`cellstore.collect`'s current items): a row per family, a
     column per scenario, each entry the held count of the family's best controller there (most
     held, then most reached) and that controller (shaping: energy shaping, pump: energy swing-up
     + LQR, MPPI: MPPI + LQR; controllers that tie, each); '-' where no cell ran."""
     short = {"energy-shaping": "shaping", "swingup-lqr": "pump", "mppi-lqr": "MPPI"}
-    best = {}
-    for c in sorted(cells, key=lambda c: order(c["key"])):
-        r = c["row"]
-        key, score = (r["family"], r["scenario"]), (r["held"], r["reached"])
-        if key not in best or score > best[key][0]:
-            best[key] = (score, r, [r["controller"]])
-        elif score == best[key][0]:
-            best[key][2].append(r["controller"])
+    best = best_cells(cells)
     scenarios = sorted({k[1] for k in best}, key=lambda s: order((s,)))
     families = sorted({k[0] for k in best}, key=lambda f: order((f,)))
     rows = []
     for f in families:
         rows.append([f] + ["-" if (f, s) not in best else
-                           "{held}/{n} ".format(**best[f, s][1]) +
-                           ", ".join(short.get(c, c) for c in best[f, s][2])
+                           "{held}/{n} ".format(**best[f, s][0]) +
+                           ", ".join(short.get(r["controller"], r["controller"])
+                                     for r in best[f, s])
                            for s in scenarios])
     return ["family", *(f"`{s}`" for s in scenarios)], rows
 
@@ -230,13 +238,8 @@ def model_free(store, nominal, out) -> list:
     free = [c for c in nominal if c["key"][1] in MODEL_FREE]
     if not free:
         return []
-    best = {}              # each (scenario, family)'s best cell: held, reached, then return
-    for c in nominal:
-        r = c["row"]
-        k, score = (r["scenario"], r["family"]), (r["held"], r["reached"], r["mean_return"])
-        if k not in best or score > best[k][0]:
-            best[k] = (score, r)
-    best = {k: r for k, (_, r) in best.items()}
+    best = {k: rows[0] for k, rows in best_cells(
+        nominal, lambda r: (r["held"], r["reached"], r["mean_return"])).items()}
     rows, folders, references = [], [], {}
     for c in free:
         r, e = c["row"], c["extra"]
@@ -245,18 +248,19 @@ def model_free(store, nominal, out) -> list:
         cfg = (read_json(d / "config.json") or {}).get("config", {})
         learned = sac.learned_transitions(cfg["task"]) if cfg else None
         logged = any(d.glob("*monitor.csv"))
-        last = sac.episodes(d)["return"][-20:].mean() if logged else None
+        ep = sac.episodes(d) if logged else None
+        last = ep["return"][-20:].mean() if logged else None
         rows.append([r["scenario"], f"{e['env_steps']:,}",
-                     _fmt(sac.steps_to(d) if logged else None, ","), _fmt(learned, ","),
+                     _fmt(sac.steps_to(ep) if logged else None, ","), _fmt(learned, ","),
                      "-" if learned is None else f"{e['env_steps'] / learned:.2g}x",
                      f"{r['reached']}/{r['n']}", f"{r['held']}/{r['n']}",
                      _fmt(r["mean_return"], ".1f"), _fmt(last, ".1f"),
                      _fmt(status.get("wall_s"), ",.0f")])
         if cfg and last is not None:
             folders.append(d)
-            references[d] = {f"{f} ({best[r['scenario'], f]['controller']})":
-                             best[r["scenario"], f]["mean_return"]
-                             for f in ("truth", "symoden") if (r["scenario"], f) in best}
+            references[d] = {f"{f} ({best[f, r['scenario']]['controller']})":
+                             best[f, r["scenario"]]["mean_return"]
+                             for f in ("truth", "symoden") if (f, r["scenario"]) in best}
     parts = [("h2", "Control: the model-free reference (SAC)"),
              ("p", "Stable-Baselines3's SAC trained on each swing-up's gymnasium id (the same "
                    "reward, limits and episode length), then scored as every cell. Environment "

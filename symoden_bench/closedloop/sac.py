@@ -122,11 +122,10 @@ def _running_mean(returns, k: int):
     return np.convolve(returns, np.ones(k) / k, mode="valid")
 
 
-def steps_to(folder, fraction: float = 0.9, k: int = 20) -> int | None:
+def steps_to(ep: dict, fraction: float = 0.9, k: int = 20) -> int | None:
     """The environment steps SAC took until the mean return of k training episodes in a row
-    first reached ``fraction`` of the last k's (None: fewer than k episodes, or a final mean
-    <= 0)."""
-    ep = episodes(folder)
+    (``ep``, a folder's `episodes`) first reached ``fraction`` of the last k's (None: fewer than
+    k episodes, or a final mean <= 0)."""
     if len(ep["return"]) < k or ep["return"][-k:].mean() <= 0:
         return None
     mean = _running_mean(ep["return"], k)
