@@ -20,7 +20,7 @@ STORES = {"paper": ("paper", ["sweep.seeds=[0]"]), "tau": ("tau", []), "hnn": ("
           "hnn-wd0": ("hnn", ["train.weight_decay=0"]), "quick": ("quick", [])}
 # store -> the families whose cells a campaign is still filling in: their runs, and only theirs,
 # may be missing; strict: once none is, the test fails until the entry is removed
-IN_PROGRESS = {"paper": {"dissipative", "lnn", "delan"}, "hnn-wd0": {"hnn", "unstructured"}}
+IN_PROGRESS = {"paper": {"dissipative", "lnn", "delan"}}
 
 
 def _preset(name):
