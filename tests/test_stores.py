@@ -17,10 +17,13 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results"
 # store -> (preset, overrides); the paper store holds seed 0 of the appendix table
 STORES = {"paper": ("paper", ["sweep.seeds=[0]"]), "tau": ("tau", []), "hnn": ("hnn", []),
-          "hnn-wd0": ("hnn", ["train.weight_decay=0"]), "quick": ("quick", [])}
+          "hnn-wd0": ("hnn", ["train.weight_decay=0"]), "quick": ("quick", []),
+          "stress": ("stress", [])}
 # store -> the families whose cells a campaign is still filling in: their runs, and only theirs,
 # may be missing; strict: once none is, the test fails until the entry is removed
-IN_PROGRESS = {"paper": {"dissipative", "lnn", "delan"}}
+IN_PROGRESS = {"paper": {"dissipative", "lnn", "delan"},
+               "stress": {"naive", "unstructured", "geometric", "symoden", "hnn", "dissipative",
+                          "lnn", "delan"}}
 
 
 def _preset(name):
