@@ -41,9 +41,10 @@ def test_presets_load_and_expand():
     assert {r.config.updates for r in stress} == {500, 100}          # HNN: one batch an epoch
     tau = sweep.load("tau").runs()
     assert [r.config.tau for r in tau] == [1, 2, 3, 4, 5]
-    # appendix C: 25 trajectories of 45 points, tau = 1 (the finite difference's counterpart)
+    # appendix C: 25 trajectories of 45 points, tau = 1 (the finite difference's counterpart);
+    # 2 tasks x 2 families x seeds 0-2
     ablation = sweep.load("hnn").runs()
-    assert len(ablation) == 4
+    assert len(ablation) == 12 and {r.config.seed for r in ablation} == {0, 1, 2}
     assert all(r.config.n_train == 25 and r.config.tau == 1 for r in ablation)
     # HNN fits derivatives: no horizon, so one run however many taus the sweep lists
     hnn = sweep.load("smoke", ["sweep.tau=[1, 2, 3]", "sweep.models=[\"hnn\"]"]).runs()
