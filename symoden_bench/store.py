@@ -9,7 +9,9 @@ Layout::
                           status.json (training's own state), model.pt, metrics.json,
                           evaluation.png, log.txt,
                           result.json (written last: finished / diverged / failed, and
-                          the SHA-256 of every other file), traceback.txt (a failed run's);
+                          the SHA-256 of every other file; ``model_left_out``, the model's,
+                          where the store keeps no models: `leave_out_model`),
+                          traceback.txt (a failed run's);
                           driven by hand (``symoden-bench control --run``):
                           control-SCENARIO.json, control-SCENARIO.png, SCENARIO.mp4
     runs/<cell id>/       a control-benchmark cell, SCENARIO.FAMILY.CONTROLLER.nN.DIGEST (from
@@ -92,6 +94,29 @@ def write_result(run_dir, result: dict) -> dict:
                        if p.is_file() and not p.name.startswith(".") and p.name != "result.json"}
     write_json(d / "result.json", result)
     return result
+
+
+def leave_out_model(run_dir) -> str:
+    """Remove a done run's ``model.pt``, for a store that keeps its runs' numbers but not their
+    models (the stress store: 390 models would be 0.8 GiB): result.json drops it from ``files``
+    and keeps its SHA-256 as ``model_left_out``, so the run stays sound (`run_problem`) and says
+    which model it scored. The model file must match its recorded SHA-256; returns it."""
+    d = Path(run_dir)
+    state = read_json(d / "result.json") or {}
+    if state.get("status") not in TERMINAL or not isinstance(state.get("files"), dict):
+        raise StoreError(f"{d}: not a done run with its files' SHA-256 in result.json")
+    if "model_left_out" in state:
+        return state["model_left_out"]
+    digest = state["files"].get("model.pt")
+    if digest is None:                                    # a diverged run wrote no model
+        return ""
+    if file_sha256(d / "model.pt") != digest:
+        raise StoreError(f"{d / 'model.pt'} does not match its SHA-256 in result.json")
+    state["files"] = {k: v for k, v in state["files"].items() if k != "model.pt"}
+    state["model_left_out"] = digest
+    write_json(d / "result.json", state)
+    (d / "model.pt").unlink()
+    return digest
 
 
 def run_state(run_dir) -> dict | None:

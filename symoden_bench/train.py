@@ -35,7 +35,7 @@ from symoden_bench.runfolder import claim_run_folder  # noqa: F401  (read here b
 from symoden_bench.runfolder import mark_run_folder, write_status
 from symoden_bench.runspec import TrainConfig
 from symoden_bench.solvers import odeint
-from symoden_bench._io import atomic_path, write_json
+from symoden_bench._io import atomic_path, read_json, write_json
 
 # the weights' dtype; "bfloat16" is mixed precision: float32 weights, activations, optimizer and
 # loss, the hidden layers' matrix products in bfloat16
@@ -332,6 +332,11 @@ def load_run(path) -> Run:
         except (OSError, ValueError) as e:
             raise ValueError(f"{path / name} is damaged ({e})") from None
     meta, status = read("config.json"), read("status.json").get("status")
+    if status == "finished" and not (path / "model.pt").exists() and \
+            "model_left_out" in (read_json(path / "result.json") or {}):
+        raise ValueError(f"run {path}: its store keeps no models (result.json: model_left_out); "
+                         f"retrain it from its spec.json with `symoden-bench run` into a store "
+                         f"of your own")
     if status != "finished" or not (path / "model.pt").exists():
         raise ValueError(f"run {path} has no finished model (status: {status})")
     history = read("history.json")

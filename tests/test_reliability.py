@@ -14,8 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from symoden_bench import runner, sweep
+from symoden_bench import runner, store, sweep
 from symoden_bench.store import StoreError, file_sha256, run_problem
+from symoden_bench.train import load_run
 
 ONE_RUN = ['sweep.tasks=["pendulum-qp"]', 'sweep.models=["naive"]']
 
@@ -274,6 +275,28 @@ def test_a_run_written_before_checksums_is_checked_by_reading_its_files(tmp_path
     assert run_problem(d).startswith("metrics.json is not valid JSON")
     s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)
     assert s.finished == [d.name] and "metrics.json" in _damaged(out)[d.name]
+
+
+def test_a_run_whose_model_is_left_out_stays_done_but_one_merely_deleted_is_redone(tmp_path):
+    preset, out, d = _one_run_store(tmp_path)
+    digest = json.loads((d / "result.json").read_text())["files"]["model.pt"]
+    (d / "model.pt").write_bytes((d / "model.pt").read_bytes()[:-1] + b"x")
+    with pytest.raises(StoreError, match="does not match its SHA-256"):
+        store.leave_out_model(d)                           # a changed model is not vouched for
+    preset, out, d = _one_run_store(tmp_path / "again")
+    assert store.leave_out_model(d) == digest              # same spec, same bytes
+    assert not (d / "model.pt").exists() and run_problem(d) is None
+    with pytest.raises(ValueError, match="keeps no models"):
+        load_run(d)
+    s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)
+    assert s.skipped == [d.name] and not s.finished       # the sound run is not redone
+    state = json.loads((d / "result.json").read_text())
+    del state["model_left_out"]                            # the model just gone: damaged
+    state["files"]["model.pt"] = digest
+    (d / "result.json").write_text(json.dumps(state))
+    assert run_problem(d) == "model.pt is missing"
+    s = runner.run_sweep(preset, out, workers=1, threads=1, progress=False)
+    assert s.finished == [d.name] and (d / "model.pt").exists()
 
 
 def _interrupted_run(tmp_path):

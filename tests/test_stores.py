@@ -1,5 +1,6 @@
 """The committed reference stores (docs/results/paper, tau, hnn, hnn-wd0, quick): each holds
-exactly its preset's runs, each finished run keeps its model and no checkpoint, and the report
+exactly its preset's runs, each finished run keeps its model (or, in a store that keeps none,
+its model's SHA-256, and its spec remakes its numbers) and no checkpoint, and the report
 rebuilt from the store has the committed report's tables (and the README the paper store's
 headline table); the quick store's control cells are what a new user's `run quick` gives; the
 control store (docs/results/control) is of one clean commit, its cells name their models' files,
@@ -11,7 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from symoden_bench import models, report, store, sweep
+from symoden_bench import models, report, runner, store, sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results"
@@ -31,6 +32,11 @@ def _preset(name):
     return sweep.load(preset, overrides)
 
 
+# stores that keep their runs' numbers, not their models (copy_finished.py --without-models):
+# the stress store's 390 models would be 0.8 GiB, and each of its runs is remade in minutes
+WITHOUT_MODELS = {"stress"}
+
+
 @pytest.mark.parametrize("name", STORES)
 def test_a_committed_store_holds_only_its_presets_runs_with_their_models(name):
     out = RESULTS / name
@@ -43,8 +49,29 @@ def test_a_committed_store_holds_only_its_presets_runs_with_their_models(name):
         assert result["status"] == "finished", (run_id, result.get("reason"))
         assert not (d / "checkpoint.pt").exists()
         assert result["peak_rss_scope"] == "run" and result["peak_rss_MiB"] > 100
+        if name in WITHOUT_MODELS:
+            assert not (d / "model.pt").exists() and "model.pt" not in result["files"]
+            assert len(result["model_left_out"]) == 64, run_id
+            continue
         model = models.load(d / "model.pt")
         assert all(p.dtype == torch.float32 for p in model.parameters())
+
+
+@pytest.mark.parametrize("name", sorted(WITHOUT_MODELS))
+def test_a_store_without_models_remakes_its_quickest_run_from_its_spec_alone(name, tmp_path):
+    """The spec.json a store keeps is enough to remake its numbers: the quickest run, retrained
+    and scored again, gives the committed errors to 1e-4 (relative: the processor and its
+    kernels may differ; here, on the run's own AMD EPYC with one thread, every bit was the same
+    and the model's SHA-256 its ``model_left_out``; on two threads the errors moved 5e-7)."""
+    done = [r for r in map(store.read_run, store.run_dirs(RESULTS / name))
+            if r.status == "finished"]
+    quickest = min(done, key=lambda r: r.result["train_wall_s"])
+    result = runner.execute(quickest.spec, str(tmp_path / quickest.id), 1)
+    assert result["status"] == "finished", result.get("reason")
+    again = json.loads((tmp_path / quickest.id / "metrics.json").read_text())
+    assert again["dataset"] == quickest.metrics["dataset"]
+    for split in ("train", "test", "prediction"):
+        assert again[split]["mean"] == pytest.approx(quickest.metrics[split]["mean"], rel=1e-4)
 
 
 @pytest.mark.parametrize("name", STORES)
