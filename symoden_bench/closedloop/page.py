@@ -247,11 +247,10 @@ def model_free(store, nominal, out) -> list:
         status = read_json(d / "status.json") or {}               # {}: the folder is absent
         cfg = (read_json(d / "config.json") or {}).get("config", {})
         learned = sac.learned_transitions(cfg["task"]) if cfg else None
-        logged = any(d.glob("*monitor.csv"))
-        ep = sac.episodes(d) if logged else None
-        last = ep["return"][-20:].mean() if logged else None
-        rows.append([r["scenario"], f"{e['env_steps']:,}",
-                     _fmt(sac.steps_to(ep) if logged else None, ","), _fmt(learned, ","),
+        ep = sac.episodes(d) if any(d.glob("*monitor.csv")) else None       # None: not logged
+        last, steps_to = (ep["return"][-20:].mean(), sac.steps_to(ep)) if ep is not None \
+            else (None, None)
+        rows.append([r["scenario"], f"{e['env_steps']:,}", _fmt(steps_to, ","), _fmt(learned, ","),
                      "-" if learned is None else f"{e['env_steps'] / learned:.2g}x",
                      f"{r['reached']}/{r['n']}", f"{r['held']}/{r['n']}",
                      _fmt(r["mean_return"], ".1f"), _fmt(last, ".1f"),
