@@ -65,4 +65,4 @@ if __name__ == "__main__":
     args = parser.parse_args()
     for name in copy_finished(args.src, args.dst, models=not args.without_models):
         print("copied", name)
-    print("report:", report.write(dst))
+    print("report:", report.write(args.dst))
