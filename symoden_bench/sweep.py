@@ -14,7 +14,8 @@ The presets ship in ``symoden_bench/presets/`` (``smoke``, ``quick``, ``paper``,
     data_seed = 0
 
     [train]                      # any `TrainConfig` field but task/model/n_train/tau/seed/arch
-    epochs = 1000
+    epochs = 1000                # or updates = 500: the same number of Adam updates for every
+                                 # run, whatever its updates per epoch (epochs = updates / those)
 
     [arch.naive]                 # width overrides of one family
     hidden = [64, 64]
@@ -54,7 +55,7 @@ _SWEEP_KEYS = {"description": str, "tasks": (str, list), "models": (str, list), 
                "n_train": list, "tau": list, "data_seed": int}
 _TRAIN_KEYS = {"epochs": int, "batch": (str, int), "schedule": str, "lr": (float, int),
                "weight_decay": (float, int), "solver": str, "dtype": str, "device": str,
-               "compile": bool}
+               "compile": bool, "updates": int}
 _EVALUATE_KEYS = {"enabled": bool}
 _CONTROL_KEYS = {"enabled": bool, "scenarios": (str, list), "controllers": list, "n": int,
                  "video": bool}
@@ -93,6 +94,8 @@ class Preset:
         """Every run of the sweep, in a stable order. A family that fits derivatives (HNN) has no
         time horizon: it runs once per (task, n_train, seed), at the first tau."""
         out, seen = [], set()
+        settings = dict(self.train)
+        updates = settings.pop("updates", None)
         for task, model, n, tau, seed in itertools.product(self.tasks, self.models, self.n_train,
                                                            self.tau, self.seeds):
             if not models.supports(model, tasks.get(task)):
@@ -101,7 +104,9 @@ class Preset:
                 tau = self.tau[0]
             config = TrainConfig(task=task, model=model, n_train=n, tau=tau, seed=seed,
                                  data_seed=self.data_seed, arch=dict(self.arch.get(model, {})),
-                                 **self.train)
+                                 **settings)
+            if updates is not None:
+                config = dataclasses.replace(config, epochs=_epochs_for(config, updates))
             spec = RunSpec(config, evaluate=self.evaluate)
             if spec.id not in seen:
                 seen.add(spec.id)
@@ -110,6 +115,15 @@ class Preset:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+def _epochs_for(config: TrainConfig, updates: int) -> int:
+    """The epochs that give the run ``config`` exactly ``updates`` Adam updates."""
+    per = config.updates_per_epoch()
+    if updates % per:
+        raise PresetError(f"train.updates = {updates} is not a whole number of epochs of "
+                          f"{config.model} on {config.task} ({per} updates an epoch)")
+    return updates // per
 
 
 def _check_type(where: str, key: str, value, expected) -> None:
@@ -180,6 +194,11 @@ def _train_settings(source: str, train: dict) -> dict:
     bfloat16 path (one warning; the runs' ids then say float32, as they train)."""
     from symoden_bench.models.layers import slow_bfloat16
     train = dict(train)
+    if "updates" in train and "epochs" in train:
+        raise PresetError(f"{source}: [train] sets both epochs and updates; a budget is one of "
+                          f"them")
+    if train.get("updates", 1) < 1:
+        raise PresetError(f"{source}: train.updates must be at least 1, got {train['updates']}")
     if train.get("dtype") == "bfloat16" and (why := slow_bfloat16(train.get("device", "cpu"))):
         print(f"warning: {source}: train.dtype = \"bfloat16\" falls back to float32: {why}",
               file=sys.stderr)
@@ -278,7 +297,10 @@ def from_dict(raw: dict, name: str, source: str, force: bool = False) -> Preset:
     if grid > MAX_RUNS and not force:
         raise PresetError(f"{source}: the sweep is a grid of {grid:,} runs, more than "
                           f"{MAX_RUNS:,}; pass --force to run it anyway")
-    specs = preset.runs()
+    try:
+        specs = preset.runs()
+    except PresetError as e:
+        raise PresetError(f"{source}: {e}") from None
     if not specs:
         raise PresetError(f"{source}: the sweep has no runs (no family supports its tasks)")
     from tqdm import tqdm

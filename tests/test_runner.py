@@ -38,7 +38,7 @@ def test_presets_load_and_expand():
     stress = sweep.load("stress").runs()
     # 20 task variants; per condition and seed: 5 families on task 1, 7 on each of tasks 2-4
     assert len(stress) == 390 and len({r.id for r in stress}) == 390
-    assert {r.config.updates for r in stress} == {500, 100}          # HNN: one batch an epoch
+    assert {r.config.updates for r in stress} == {500}      # HNN too, at one batch an epoch
     tau = sweep.load("tau").runs()
     assert [r.config.tau for r in tau] == [1, 2, 3, 4, 5]
     # appendix C: 25 trajectories of 45 points, tau = 1 (the finite difference's counterpart);
@@ -49,6 +49,20 @@ def test_presets_load_and_expand():
     # HNN fits derivatives: no horizon, so one run however many taus the sweep lists
     hnn = sweep.load("smoke", ["sweep.tau=[1, 2, 3]", "sweep.models=[\"hnn\"]"]).runs()
     assert len(hnn) == 1
+
+
+def test_a_budget_in_updates_gives_every_family_the_same_number_of_updates():
+    """``train.updates``: epochs = updates / the run's updates an epoch (5 control groups on
+    task 1, one derivative batch for HNN); a budget that is not whole epochs, or one set twice,
+    is refused in one line."""
+    few = sweep.load("stress", ["train.updates=50", 'sweep.tasks=["pendulum-qp"]']).runs()
+    assert {r.config.model: r.config.epochs for r in few} == {
+        "naive": 10, "unstructured": 10, "symoden": 10, "dissipative": 10, "hnn": 50}
+    with pytest.raises(sweep.PresetError, match=r"stress\.toml: train\.updates = 7 is not a whole "
+                       r"number of epochs of \w+ on pendulum-qp \(5 updates an epoch\)"):
+        sweep.load("stress", ["train.updates=7"])
+    with pytest.raises(sweep.PresetError, match="sets both epochs and updates"):
+        sweep.load("smoke", ["train.updates=10"])
 
 
 def test_overrides_change_the_run_ids():
