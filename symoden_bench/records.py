@@ -51,6 +51,10 @@ def collect(store) -> list[dict]:
             rec["energy_drift_mean"] = m["energy_drift_unforced"]["mean"]
             if "energy_error_unforced" in m:          # runs scored since it was added
                 rec["energy_error_mean"] = m["energy_error_unforced"]["mean"]
+            elif _undamped(rec["task"]):
+                # the same number there: the truth keeps E(0) (to ground_truth_max, <= 1.3e-5
+                # in the paper store), and every prediction starts at the true state
+                rec["energy_error_mean"] = rec["energy_drift_mean"]
             if "learned" in m:
                 for k in ("beta", "M_inv_rel_error", "V_rel_error", "g_rel_error"):
                     rec[k] = m["learned"][k]
@@ -79,9 +83,24 @@ def _missing(run_id: str) -> dict | None:
             "device": None, "threads": None}
 
 
+def _undamped(task) -> bool:
+    try:
+        return tasks.get(task).damping is None
+    except (KeyError, ValueError, TypeError):                  # not a task of this version
+        return False
+
+
+def _mean(values) -> float | None:
+    """The mean of ``values``, None where any is None (or there are none)."""
+    values = list(values)
+    return float(np.mean(values)) if values and None not in values else None
+
+
 def aggregate(records: list[dict]) -> list[dict]:
     """Groups of finished runs that differ only in the seed: mean and std over seeds of each
-    split's mean error, and the mean per-trajectory std."""
+    split's mean error, and the mean per-trajectory std; the mean over seeds of the energy error
+    along the unforced predictions (``energy_error_mean``, J) and of the training wall time
+    (``train_wall_s``), and the processors the runs last ran on (``machines``)."""
     groups = defaultdict(list)
     for r in records:
         if r["status"] == "finished" and "_metrics" in r:        # scored (evaluation not off)
@@ -96,6 +115,10 @@ def aggregate(records: list[dict]) -> list[dict]:
             g[f"{s}_mean"] = float(means.mean())
             g[f"{s}_seed_std"] = float(means.std()) if len(rs) > 1 else None
             g[f"{s}_traj_std"] = float(np.mean([r[f"{s}_std"] for r in rs]))
+        g["energy_error_mean"] = _mean(r.get("energy_error_mean") for r in rs)
+        g["train_wall_s"] = _mean(r["train_wall_s"] for r in rs)
+        g["machines"] = sorted({(r.get("_provenance") or {}).get("machine", {}).get("cpu") or "-"
+                                for r in rs})
         out.append(g)
     return sorted(out, key=group_order)
 

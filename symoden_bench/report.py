@@ -30,9 +30,9 @@ from symoden_bench import store as store_
 from symoden_bench._io import atomic_path, write_json
 from symoden_bench.markup import to_html, to_markdown
 from symoden_bench.records import aggregate, collect
-from symoden_bench.tables import (appendix_table, compact_table, headline,  # noqa: F401
-                                  hnn_table, hnn_table_cells, reference_table, tau_table,
-                                  tau_table_cells)
+from symoden_bench.tables import (appendix_table, compact_table, energy_time_cells,  # noqa: F401
+                                  headline, hnn_table, hnn_table_cells, reference_table,
+                                  tau_table, tau_table_cells)
 from symoden_bench.tables import fmt as _fmt          # the name write() uses
 
 
@@ -237,7 +237,15 @@ def write(store, out_dir=None, force: bool = False, video: bool = True) -> Path:
     if head:
         sections += [("h2", "The appendix table, beside the paper's"),
                      ("table", appendix_table(head)),
-                     ("p", "Settings behind each cell:"), ("ul", settings)]
+                     ("p", "Settings behind each cell:"), ("ul", settings),
+                     ("h2", "Energy error and training time per cell"),
+                     ("p", "The energy error of each cell: along each unforced prediction "
+                           "trajectory the largest |E(predicted state) - E(true state)| of the "
+                           "task's analytic energy, mean over the trajectories and seeds. The "
+                           "training time is one run's wall time (mean over seeds), on the "
+                           "processor named, beside whatever else ran there: compare speeds in "
+                           "the benchmarks, not here."),
+                     ("table", energy_time_cells(head))]
     if taus:
         sections += [("h2", "Time horizon (task 2, SymODEN)"), ("table", tau_table_cells(taus))]
     if hnns:

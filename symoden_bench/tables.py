@@ -1,5 +1,6 @@
 """The report's tables, as rows of data and as cells: the appendix table beside the paper's
-numbers (`headline`, `appendix_table`), the time horizon (`tau_table`), the HNN ablation
+numbers (`headline`, `appendix_table`; `energy_time_cells`, its cells' energy error and
+training time), the time horizon (`tau_table`), the HNN ablation
 (`hnn_table`) and the README's short table (`compact_table`, `reference_table`)."""
 
 from __future__ import annotations
@@ -105,7 +106,10 @@ def headline(groups: list[dict], records: list[dict] = ()) -> list[dict]:
                          "paper_std": ref[1] if ref else None,
                          "paper": f"{ref[0]:g} +- {ref[1]:g}" if ref else "-",
                          "ratio": _ratio(mean, ref[0] if ref else None),
-                         "worse": bool(ref and mean is not None and mean > ref[0])})
+                         "worse": bool(ref and mean is not None and mean > ref[0]),
+                         "energy_error": g.get("energy_error_mean"),
+                         "train_wall_s": g.get("train_wall_s"), "machines": g.get("machines", []),
+                         "runs": g.get("runs", [])})
     _mark_best(rows, ("task", "split"))
     return rows
 
@@ -157,10 +161,12 @@ def hnn_table(groups: list[dict], records: list[dict] = ()) -> list[dict]:
 
 def compact_table(head: list[dict], cells=()) -> str:
     """The README's table (Markdown): per task and family, test and prediction error, ours
-    beside the paper's; the lowest of each task and split in bold; a run not in the store yet, or
-    not finished, is *not run yet*. ``cells``: (task, family) pairs to list even without a run
-    in ``head``."""
-    lines = ["| task | family | test | paper | prediction | paper |", "|---|---|---|---|---|---|"]
+    beside the paper's, then ours alone: the energy error along the unforced predictions (J) and
+    the training wall time (s); the lowest of each task and split in bold; a run not in the store
+    yet, or not finished, is *not run yet*. ``cells``: (task, family) pairs to list even without
+    a run in ``head``."""
+    lines = ["| task | family | test | paper | prediction | paper | energy error (J) | "
+             "training (s) |", "|---|---|---|---|---|---|---|---|"]
     cell = {(r["task"], r["family"], r["split"]): r for r in head}
     pairs = dict.fromkeys([*((r["task"], r["family"]) for r in head), *cells])
     order = {k: group_order({"task": k[0], "family": k[1], "n_train": 0, "tau": 0, "epochs": 0})
@@ -176,8 +182,28 @@ def compact_table(head: list[dict], cells=()) -> str:
             ours = r["cell"] if r["status"] == "finished" else \
                 "*not run yet*" if r["status"] in ("missing", "unfinished") else f"*{r['status']}*"
             out += [f"**{ours}**" if r["best"] else ours, fmt(r["paper_mean"])]
+        r = cell.get((task, family, "test")) or {}
+        out += [fmt(r.get("energy_error")), _seconds(r.get("train_wall_s"))]
         lines.append("| " + " | ".join(out) + " |")
     return "\n".join(lines)
+
+
+def _seconds(x) -> str:
+    return "-" if x is None else f"{x:,.0f}"
+
+
+def energy_time_cells(head: list[dict]):
+    """(headers, rows, marks) of the appendix table's cells, one row per task and family: test
+    and prediction error, the energy error along the unforced predictions, the training wall
+    time and the processors its runs last ran on."""
+    headers = ["task", "family", "test", "prediction", "energy error (J)", "training time (s)",
+               "processor"]
+    rows = [[r["task"], r["family"], r["cell"], pred["cell"], fmt(r["energy_error"]),
+             _seconds(r["train_wall_s"]), ", ".join(r["machines"]) or "-"]
+            for r in head if r["split"] == "test"
+            for pred in [next(p for p in head if p["split"] == "prediction" and
+                              (p["task"], p["family"]) == (r["task"], r["family"]))]]
+    return headers, rows, None
 
 
 def reference_table(store, preset) -> str:

@@ -74,6 +74,32 @@ def test_report_tables_and_files(store):
     assert data["provenance"]["dependencies"]["mujoco"]
 
 
+def test_the_energy_table_gives_each_cells_energy_error_and_training_time(store):
+    """Per task and family: the mean over seeds of the energy error along the unforced
+    predictions and of the training wall time. On these undamped tasks the energy error is the
+    drift from E(0) to within the truth's own drift (both start at the true state), which is
+    what the table shows for runs scored before the error was recorded."""
+    md = (report.write(store) / "report.md").read_text()
+    table = md.split("## Energy error and training time per cell")[1].split("## ")[0]
+    lines = [ln.strip("|").split(" | ") for ln in table.splitlines() if ln.startswith("|")]
+    header = [c.strip() for c in lines[0]]
+    assert header == ["task", "family", "test", "prediction", "energy error (J)",
+                      "training time (s)", "processor"]
+    cells = {(c["task"], c["family"]): c["runs"]
+             for c in json.loads((store / "report" / "results.json").read_text())["table"]}
+    assert len(lines) - 2 == len(cells) >= 5
+    for row in lines[2:]:
+        mine = [store / "runs" / i for i in cells[row[0].strip(), row[1].strip()]]
+        ms = [json.loads((d / "metrics.json").read_text()) for d in mine]
+        for m in ms:
+            gap = abs(m["energy_error_unforced"]["mean"] - m["energy_drift_unforced"]["mean"])
+            assert gap <= m["energy_drift_unforced"]["ground_truth_max"] + 1e-12
+        error = sum(m["energy_error_unforced"]["mean"] for m in ms) / len(ms)
+        wall = sum(json.loads((d / "result.json").read_text())["train_wall_s"]
+                   for d in mine) / len(mine)
+        assert row[4].strip() == tables.fmt(error) and row[5].strip() == f"{wall:,.0f}"
+
+
 def test_html_is_self_contained(store):
     page = (report.write(store) / "report.html").read_text()
     srcs = [s for s in re.findall(r'src="([^"]*)"', page) if not s.startswith("data:image/gif")]
