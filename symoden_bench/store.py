@@ -105,16 +105,12 @@ def leave_out_model(run_dir) -> str:
     state = read_json(d / "result.json") or {}
     if state.get("status") not in TERMINAL or not isinstance(state.get("files"), dict):
         raise StoreError(f"{d}: not a done run with its files' SHA-256 in result.json")
-    if "model_left_out" in state:
-        return state["model_left_out"]
-    digest = state["files"].get("model.pt")
-    if digest is None:                                    # a diverged run wrote no model
-        return ""
+    if "model_left_out" in state or "model.pt" not in state["files"]:   # or diverged: no model
+        return state.get("model_left_out", "")
+    digest = state["files"].pop("model.pt")
     if file_sha256(d / "model.pt") != digest:
         raise StoreError(f"{d / 'model.pt'} does not match its SHA-256 in result.json")
-    state["files"] = {k: v for k, v in state["files"].items() if k != "model.pt"}
-    state["model_left_out"] = digest
-    write_json(d / "result.json", state)
+    write_json(d / "result.json", {**state, "model_left_out": digest})
     (d / "model.pt").unlink()
     return digest
 
