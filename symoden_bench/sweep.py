@@ -119,7 +119,10 @@ class Preset:
 
 def _epochs_for(config: TrainConfig, updates: int) -> int:
     """The epochs that give the run ``config`` exactly ``updates`` Adam updates."""
-    per = config.updates_per_epoch()
+    try:
+        per = config.updates_per_epoch()
+    except (ValueError, KeyError):    # a bad config: `from_dict` refuses it, as `resolved` words it
+        return config.epochs
     if updates % per:
         raise PresetError(f"train.updates = {updates} is not a whole number of epochs of "
                           f"{config.model} on {config.task} ({per} updates an epoch)")
@@ -299,8 +302,8 @@ def from_dict(raw: dict, name: str, source: str, force: bool = False) -> Preset:
                           f"{MAX_RUNS:,}; pass --force to run it anyway")
     try:
         specs = preset.runs()
-    except PresetError as e:
-        raise PresetError(f"{source}: {e}") from None
+    except PresetError as e:                      # a budget in updates that is not whole epochs
+        raise PresetError(f"{source}: {e.args[0] if e.args else e}") from None
     if not specs:
         raise PresetError(f"{source}: the sweep has no runs (no family supports its tasks)")
     from tqdm import tqdm
