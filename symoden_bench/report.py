@@ -30,9 +30,9 @@ from symoden_bench import store as store_
 from symoden_bench._io import atomic_path, write_json
 from symoden_bench.markup import to_html, to_markdown
 from symoden_bench.records import aggregate, collect
-from symoden_bench.tables import (appendix_table, compact_table, energy_time_cells,  # noqa: F401
-                                  headline, hnn_table, hnn_table_cells, reference_table,
-                                  tau_table, tau_table_cells)
+from symoden_bench.tables import (appendix_table, compact_table,  # noqa: F401
+                                  energy_time_cells, fmt_seconds, headline, hnn_table,
+                                  hnn_table_cells, reference_table, tau_table, tau_table_cells)
 from symoden_bench.tables import fmt as _fmt          # the name write() uses
 
 
@@ -48,11 +48,6 @@ def _commit(c: dict) -> str:
 def _counted(c: Counter) -> str:
     """'a (3 runs); b (1 run)', most runs first; '-' for none."""
     return "; ".join(f"{k} ({n} run{'s' if n > 1 else ''})" for k, n in c.most_common()) or "-"
-
-
-def _fmt_s(x) -> str:
-    """Seconds, to the second."""
-    return "-" if x is None or not math.isfinite(x) else f"{x:.0f}"
 
 
 def _figures(records, groups, fig_dir: Path) -> list[tuple[str, Path]]:
@@ -214,7 +209,8 @@ def write(store, out_dir=None, force: bool = False, video: bool = True) -> Path:
     # a run resumed from its checkpoints trains over several sittings; wall_s is the last one's
     run_headers = ["run", "status", "training time (s)", "last sitting (s)", "machine", "device",
                    "threads", "updates", "peak memory (MiB)", "reason"]
-    run_rows = [[r["id"], r["status"], _fmt_s(r["train_wall_s"]), _fmt_s(r["wall_s"]),
+    run_rows = [[r["id"], r["status"], fmt_seconds(r["train_wall_s"], grouped=False),
+                 fmt_seconds(r["wall_s"], grouped=False),
                  (r.get("_provenance") or {}).get("machine", {}).get("cpu") or "-",
                  r["device"] or "-",
                  r["threads"] or "-", r["updates"] or "-", _fmt(r["peak_rss_MiB"]),

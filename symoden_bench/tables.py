@@ -183,13 +183,14 @@ def compact_table(head: list[dict], cells=()) -> str:
                 "*not run yet*" if r["status"] in ("missing", "unfinished") else f"*{r['status']}*"
             out += [f"**{ours}**" if r["best"] else ours, fmt(r["paper_mean"])]
         r = cell.get((task, family, "test")) or {}
-        out += [fmt(r.get("energy_error")), _seconds(r.get("train_wall_s"))]
+        out += [fmt(r.get("energy_error")), fmt_seconds(r.get("train_wall_s"))]
         lines.append("| " + " | ".join(out) + " |")
     return "\n".join(lines)
 
 
-def _seconds(x) -> str:
-    return "-" if x is None else f"{x:,.0f}"
+def fmt_seconds(x, grouped: bool = True) -> str:
+    """Seconds, to the second (``grouped``: with thousands separators); '-' for none."""
+    return "-" if x is None or not math.isfinite(x) else f"{x:,.0f}" if grouped else f"{x:.0f}"
 
 
 def energy_time_cells(head: list[dict]):
@@ -198,11 +199,11 @@ def energy_time_cells(head: list[dict]):
     time and the processors its runs last ran on."""
     headers = ["task", "family", "test", "prediction", "energy error (J)", "training time (s)",
                "processor"]
-    rows = [[r["task"], r["family"], r["cell"], pred["cell"], fmt(r["energy_error"]),
-             _seconds(r["train_wall_s"]), ", ".join(r["machines"]) or "-"]
-            for r in head if r["split"] == "test"
-            for pred in [next(p for p in head if p["split"] == "prediction" and
-                              (p["task"], p["family"]) == (r["task"], r["family"]))]]
+    cell = {(r["task"], r["family"], r["split"]): r for r in head}
+    rows = [[r["task"], r["family"], r["cell"], cell[task, family, "prediction"]["cell"],
+             fmt(r["energy_error"]), fmt_seconds(r["train_wall_s"]),
+             ", ".join(r["machines"]) or "-"]
+            for (task, family, split), r in cell.items() if split == "test"]
     return headers, rows, None
 
 
